@@ -1,0 +1,31 @@
+# Two commands: `make run` (set up, run the paper's platoon, recorded, with its table)
+# and `make test` (set up, run the whole test suite). Both create .venv when missing.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+RUNS := runs
+
+.PHONY: run test bench setup clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/platoon run paper-platoon --record $(RUNS)/paper-platoon.mcap
+	$(BIN)/platoon report $(RUNS)/paper-platoon.mcap --out $(RUNS)/paper-platoon-report
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/world_step.py
+	$(BIN)/python benchmarks/realtime_factor.py
+
+clean:
+	rm -rf $(VENV) $(RUNS) .pytest_cache

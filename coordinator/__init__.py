@@ -1,0 +1,1 @@
+"""The composition root: scenario loading, process launch and supervision, the `platoon` CLI."""

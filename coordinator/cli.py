@@ -1,0 +1,133 @@
+"""The `platoon` command: one entry point, a sub-command per job.
+
+Imports are done inside each sub-command so that `platoon --help` and the process
+sub-commands start fast and pull in only what they use.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from protocol.bus import add_bus_args
+
+EPILOG = """\
+examples:
+  platoon run paper-platoon                      the paper's 3-robot platoon, recorded, with its table
+  platoon run paper-single --set limiter.enabled=false
+  platoon run scenarios/curve.toml --seed 7 --record runs/curve.mcap
+  platoon params --set limiter.safety=0.8        tau_max and what follows from the parameters
+  platoon report runs/paper-platoon.mcap         the paper's table and Fig. 5 plots from a recording
+  platoon scenarios                              the bundled scenarios
+"""
+
+
+class UserError(Exception):
+    """A mistake of the user's (bad file, bad key): printed in one line, exit status 2."""
+
+
+def _set_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value, e.g. --set limiter.safety=0.8 (repeatable; "
+                        "values are TOML: numbers, true/false, [arrays], \"strings\")")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="platoon", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
+        description="Distributed simulator of differential-drive robots with wheel slip, in a platoon.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    from coordinator import run as run_mod
+    p = sub.add_parser("run", help="run a scenario: world, recorder and one process per robot",
+                       description=run_mod.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", help="a bundled scenario name (see `platoon scenarios`) or a TOML file")
+    _set_args(p)
+    run_mod.add_arguments(p)
+    add_bus_args(p)
+    p.set_defaults(func=run_mod.run)
+
+    p = sub.add_parser("sweep", help="run a scenario in-process (no zenoh) over a grid of values, fast")
+    p.add_argument("scenario")
+    _set_args(p)
+    p.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="a value list to sweep (repeatable: the grid is the product)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--json", action="store_true", help="one JSON object per run instead of a table")
+    p.set_defaults(func=lambda a: __import__("coordinator.sweep", fromlist=["run"]).run(a))
+
+    p = sub.add_parser("world", help="the world process (true dynamics and camera); started by `run`")
+    add_bus_args(p)
+    p.set_defaults(func=lambda a: __import__("world.process", fromlist=["run"]).run(a))
+
+    p = sub.add_parser("robot", help="one robot's process (encoders, odometry, controller, limiter)")
+    p.add_argument("--id", type=int, required=True, help="robot id, 1 (leader) to N")
+    add_bus_args(p)
+    p.set_defaults(func=lambda a: __import__("robot_agent.process", fromlist=["run"]).run(a))
+
+    from recorder import process as rec_mod
+    p = sub.add_parser("record", help="record everything on the bus to an MCAP file")
+    rec_mod.add_arguments(p)
+    add_bus_args(p)
+    p.set_defaults(func=rec_mod.run)
+
+    from recorder import replay as replay_mod
+    p = sub.add_parser("replay", help="republish a recording on zenoh with its original timing")
+    replay_mod.add_arguments(p)
+    add_bus_args(p)
+    p.set_defaults(func=replay_mod.run)
+
+    from recorder import info as info_mod
+    p = sub.add_parser("info", help="duration, channels, counts and scenario of a recording")
+    info_mod.add_arguments(p)
+    p.set_defaults(func=info_mod.run)
+
+    p = sub.add_parser("report", help="the paper's table and Fig. 5-style plots from a recording")
+    p.add_argument("file", help="an MCAP recording")
+    p.add_argument("--out", default=None, help="folder for the PNG plots (default: next to the file)")
+    p.add_argument("--no-plots", action="store_true", help="tables only")
+    p.set_defaults(func=lambda a: __import__("recorder.report", fromlist=["run"]).run(a))
+
+    p = sub.add_parser("compare", help="two recordings side by side (e.g. limited against unlimited)")
+    p.add_argument("a")
+    p.add_argument("b")
+    p.set_defaults(func=lambda a: __import__("recorder.report", fromlist=["run_compare"]).run_compare(a))
+
+    p = sub.add_parser("params", help="robot parameters and what follows from them (tau_max, ...)")
+    p.add_argument("scenario", nargs="?", default=None, help="take the parameters from this scenario")
+    _set_args(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=lambda a: __import__("coordinator.params_cmd", fromlist=["run"]).run(a))
+
+    p = sub.add_parser("router", help="a zenoh router for machines without zenohd (stand-in for docker's)")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
+    p.set_defaults(func=lambda a: __import__("coordinator.router", fromlist=["run"]).run(a))
+
+    p = sub.add_parser("scenarios", help="list the bundled scenarios")
+    p.set_defaults(func=lambda a: __import__("coordinator.scenarios", fromlist=["list_cmd"]).list_cmd(a))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from protocol.scenario import ScenarioError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code = args.func(args)
+    except (UserError, ScenarioError, FileNotFoundError) as exc:
+        print(f"platoon {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:  # recorder errors etc. that carry a one-line user message
+        if type(exc).__name__ in ("RecordingError",):
+            print(f"platoon {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+        raise
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,107 @@
+"""The in-process loop: the same world and robot cores stepped together without zenoh.
+
+Same lockstep semantics as the distributed run (sensors of step k, the neighbour's pose
+of step k-1, camera frames published before the sensors), so it is the fast path for
+sweeps and tests of the cores; the distributed run is the product.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol.messages import Sensors
+from protocol.scenario import Scenario
+from recorder.summary import RunSummary
+from robot_agent.core import RobotCore
+from world.camera import Camera
+from world.dynamics import WorldCore
+from world.truth import camera_message, truth_message
+
+
+@dataclass
+class Trace:
+    """Per-step arrays of a run, for tests and plots (index: step, robot[, wheel])."""
+
+    t: list[float] = field(default_factory=list)
+    truth_pose: list[np.ndarray] = field(default_factory=list)
+    encoder_pose: list[np.ndarray] = field(default_factory=list)
+    tau_applied: list[np.ndarray] = field(default_factory=list)  # motor output (world)
+    tau_cmd: list[np.ndarray] = field(default_factory=list)  # after the limiter (robot)
+    tau_limit: list[np.ndarray] = field(default_factory=list)
+    slipping: list[np.ndarray] = field(default_factory=list)
+    slip_speed: list[np.ndarray] = field(default_factory=list)
+    mu_estimate: list[np.ndarray] = field(default_factory=list)
+    errors: list[np.ndarray] = field(default_factory=list)  # x_e, y_e, phi_e
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v) for k, v in self.__dict__.items()}
+
+
+@dataclass
+class InProcessResult:
+    summary: RunSummary
+    trace: dict[str, np.ndarray]
+    world: WorldCore
+    robots: list[RobotCore]
+
+
+def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True) -> InProcessResult:
+    n = sc.robots.count
+    ids = list(range(1, n + 1))
+    world = WorldCore(sc.params, sc, np.array(sc.robots.start_poses(), dtype=float))
+    camera = Camera(sc.camera, sc.sim.seed, n)
+    robots = [RobotCore(sc, rid) for rid in ids]
+    summary = RunSummary.for_scenario(sc)
+    tr = Trace()
+    dt = sc.sim.control_period
+    steps = sc.sim.steps if steps is None else steps
+    active = np.ones(n, dtype=bool)
+    poses_prev: list = [None] * n
+    camera_frame = -1
+    tau = np.zeros((n, 2))
+    for k in range(steps + 1):
+        t = k * dt
+        summary.on_truth(truth_message(world, k, t, ids, active))
+        for frame, t_capture, noisy in camera.poll(t, world.axle_pose()):
+            camera_frame = frame
+            msg = camera_message(frame, t, t_capture, ids, noisy)
+            summary.on_camera(msg)
+            for r in robots:
+                r.on_camera(msg)
+        if k == steps:
+            break
+        angles = world.wheel_angle
+        poses_now = []
+        limits = np.zeros(n)
+        status_err = np.zeros((n, 3))
+        mu = np.zeros(n)
+        for i, r in enumerate(robots):
+            s = Sensors(step=k, t=t, wheel_angle_r=float(angles[i, 0]), wheel_angle_l=float(angles[i, 1]),
+                        camera_frame=camera_frame)
+            nb = None
+            if r.needs_neighbour(k) and r.neighbour_id is not None:
+                nb = poses_prev[r.neighbour_id - 1]
+            out = r.step(s, nb)
+            tau[i] = (out.cmd.tau_r, out.cmd.tau_l)
+            poses_now.append(out.pose)
+            summary.on_pose(i + 1, out.pose)
+            summary.on_status(i + 1, out.status)
+            limits[i] = out.status.tau_limit
+            status_err[i] = (out.status.x_e, out.status.y_e, out.status.phi_e)
+            mu[i] = out.status.mu_estimate
+        poses_prev = poses_now
+        truth_before = world.axle_pose().copy() if trace else None
+        world.step(tau.copy(), active)
+        if trace:
+            tr.t.append(t)
+            tr.truth_pose.append(truth_before)
+            tr.encoder_pose.append(np.array([[p.x, p.y, p.phi] for p in poses_now]))
+            tr.tau_applied.append(np.asarray(world.wheels["torque"]).copy())
+            tr.tau_cmd.append(tau.copy())
+            tr.tau_limit.append(limits)
+            tr.slipping.append(np.asarray(world.wheels["slipping"]).copy())
+            tr.slip_speed.append(np.asarray(world.wheels["slip_speed"]).copy())
+            tr.mu_estimate.append(mu)
+            tr.errors.append(status_err)
+    return InProcessResult(summary, tr.arrays(), world, robots)

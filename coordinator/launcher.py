@@ -1,0 +1,76 @@
+"""Starting, watching and stopping the child processes of a run."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass
+class Child:
+    role: str
+    rid: int
+    proc: subprocess.Popen
+    log_path: Path
+
+    @property
+    def name(self) -> str:
+        return f"robot {self.rid}" if self.role == "robot" else self.role
+
+    def tail(self, lines: int = 8) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+class Launcher:
+    """Starts `platoon <role>` children with the same bus options, logs to files."""
+
+    def __init__(self, bus_args: list[str], log_dir: Path):
+        self.bus_args = bus_args
+        self.log_dir = log_dir
+        self.children: list[Child] = []
+        log_dir.mkdir(parents=True, exist_ok=True)
+
+    def start(self, role: str, rid: int = 0, extra: list[str] = ()) -> Child:
+        args = [sys.executable, "-m", "coordinator.cli", role, *extra, *self.bus_args]
+        if role == "robot":
+            args += ["--id", str(rid)]
+        name = f"{role}-{rid}" if role == "robot" else role
+        log_path = self.log_dir / f"{name}.log"
+        log = open(log_path, "w")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                start_new_session=True)
+        log.close()
+        child = Child(role, rid, proc, log_path)
+        self.children.append(child)
+        return child
+
+    def exited(self) -> list[Child]:
+        return [c for c in self.children if c.proc.poll() is not None]
+
+    def stop_all(self, grace: float = 10.0) -> None:
+        """Wait for children to leave on their own, then SIGTERM, then SIGKILL."""
+        deadline = time.monotonic() + grace
+        for sig, wait in ((None, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0)):
+            alive = [c for c in self.children if c.proc.poll() is None]
+            if not alive:
+                return
+            if sig is not None:
+                for c in alive:
+                    try:
+                        c.proc.send_signal(sig)
+                    except ProcessLookupError:
+                        pass
+                deadline = time.monotonic() + wait
+            for c in alive:
+                try:
+                    c.proc.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass

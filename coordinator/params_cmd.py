@@ -1,0 +1,52 @@
+"""`platoon params`: the robot parameters and everything derived from them."""
+from __future__ import annotations
+
+import json
+
+import msgspec
+
+from protocol.params import derived
+from protocol.scenario import apply_overrides, from_dict
+
+
+def run(args) -> int:
+    if args.scenario:
+        from coordinator.scenarios import load_scenario
+        scenario = load_scenario(args.scenario, args.overrides)
+    else:
+        scenario = from_dict(apply_overrides({}, args.overrides), "--set")
+    params = scenario.params
+    d = derived(params, scenario.limiter.mu_nominal, scenario.limiter.safety)
+    if args.json:
+        print(json.dumps({"params": msgspec.to_builtins(params), "derived": d}, indent=2))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    t = Table(title="robot parameters (paper Sec. 5)")
+    t.add_column("name")
+    t.add_column("value", justify="right")
+    for name in params.__struct_fields__:
+        t.add_row(name, f"{getattr(params, name):.6g}")
+    console.print(t)
+    rows = [
+        ("total mass m_t = m_r + 2 m_w", d["m_t"], "kg"),
+        ("yaw inertia about CoM I_z", d["I_z"], "kg m^2"),
+        ("normal load per drive wheel N", d["normal_load_per_wheel"], "N"),
+        ("caster load", d["caster_load"], "N"),
+        ("Eq. 2 traction force per unit torque", d["traction_per_torque"], "N / N m"),
+        (f"tau_max (Eq. 4, mu = {d['mu']:.3g})", d["tau_max"], "N m"),
+        (f"torque limit (safety {d['safety']:.3g})", d["tau_limit"], "N m"),
+        ("wheel acceleration at tau_max", d["wheel_accel_at_tau_max"], "rad/s^2"),
+        ("wheel acceleration at the limit", d["wheel_accel_at_tau_limit"], "rad/s^2"),
+        ("body acceleration at tau_max", d["body_accel_at_tau_max"], "m/s^2"),
+    ]
+    t = Table(title="derived (paper prints tau_max 0.095 N m, ~45 rad/s^2; see docs/model.md)")
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    t.add_column("unit")
+    for name, value, unit in rows:
+        t.add_row(name, f"{value:.4g}", unit)
+    console.print(t)
+    return 0

@@ -1,0 +1,45 @@
+"""Finding scenarios: a bundled name (`paper-platoon`) or a path to a TOML file."""
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from protocol.scenario import Scenario, ScenarioError, load
+
+BUNDLED = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def bundled() -> dict[str, Path]:
+    return {p.stem: p for p in sorted(BUNDLED.glob("*.toml"))}
+
+
+def resolve(name_or_path: str) -> Path:
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        if not path.exists():
+            raise ScenarioError(f"scenario file not found: {path}")
+        return path
+    known = bundled()
+    if name_or_path in known:
+        return known[name_or_path]
+    raise ScenarioError(f"no scenario named `{name_or_path}`; bundled: {', '.join(known) or 'none'} "
+                        "(or give a path to a .toml file)")
+
+
+def load_scenario(name_or_path: str, overrides=(), seed: int | None = None) -> Scenario:
+    return load(resolve(name_or_path), overrides, seed)
+
+
+def list_cmd(args) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="bundled scenarios (platoon run NAME)")
+    table.add_column("name")
+    table.add_column("robots", justify="right")
+    table.add_column("description")
+    for name, path in bundled().items():
+        data = tomllib.loads(path.read_text())
+        table.add_row(name, str(data.get("robots", {}).get("count", 3)), data.get("description", ""))
+    Console().print(table)
+    return 0

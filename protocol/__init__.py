@@ -1,0 +1,1 @@
+"""Everything that crosses a process boundary: keys, messages, scenario schema, parameters, zenoh setup."""

@@ -1,0 +1,217 @@
+"""Zenoh session setup shared by every process: endpoints, namespace, config fetch.
+
+The only module that builds a zenoh config, so every process agrees on scouting,
+endpoints and environment variables (DESIGN.md section 3, "Endpoints").
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import threading
+import time
+from typing import Callable
+
+import zenoh
+
+from protocol import codec
+from protocol.keys import DEFAULT_NAMESPACE, Keys
+from protocol.messages import Event
+
+ENV_CONNECT = "PLATOON_ZENOH_CONNECT"
+ENV_LISTEN = "PLATOON_ZENOH_LISTEN"
+ENV_NAMESPACE = "PLATOON_NAMESPACE"
+ENV_MODE = "PLATOON_ZENOH_MODE"
+ENV_CONFIG = "PLATOON_ZENOH_CONFIG"
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def _split_env(name: str) -> list[str]:
+    return [part.strip() for part in os.environ.get(name, "").split(",") if part.strip()]
+
+
+def add_bus_args(parser: argparse.ArgumentParser) -> None:
+    """The zenoh options every process takes."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help=f"zenoh endpoint to connect to (repeatable; env {ENV_CONNECT}, comma-separated)")
+    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help=f"zenoh endpoint to listen on (repeatable; env {ENV_LISTEN})")
+    g.add_argument("--zenoh-config", default=os.environ.get(ENV_CONFIG), metavar="FILE",
+                   help=f"a whole zenoh JSON5 config file (env {ENV_CONFIG}); endpoints given here still apply")
+    g.add_argument("--zenoh-mode", choices=["peer", "client"], default=os.environ.get(ENV_MODE, "peer"),
+                   help=f"zenoh session mode (env {ENV_MODE}; default peer)")
+    g.add_argument("--scouting", action="store_true", help="turn multicast scouting on (off by default)")
+    g.add_argument("--namespace", default=os.environ.get(ENV_NAMESPACE, DEFAULT_NAMESPACE),
+                   help=f"key-expression namespace (env {ENV_NAMESPACE}; default {DEFAULT_NAMESPACE})")
+
+
+class BusOptions:
+    """Resolved zenoh options (from CLI args and environment)."""
+
+    def __init__(self, connect=(), listen=(), config_file=None, mode="peer", scouting=False,
+                 namespace=DEFAULT_NAMESPACE):
+        self.connect = list(connect)
+        self.listen = list(listen)
+        self.config_file = config_file
+        self.mode = mode
+        self.scouting = scouting
+        self.namespace = namespace
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "BusOptions":
+        return cls(
+            connect=args.connect if args.connect else _split_env(ENV_CONNECT),
+            listen=args.listen if args.listen else _split_env(ENV_LISTEN),
+            config_file=args.zenoh_config, mode=args.zenoh_mode, scouting=args.scouting,
+            namespace=args.namespace)
+
+    def child_args(self) -> list[str]:
+        """Command-line flags that give a child process the same bus."""
+        out = ["--namespace", self.namespace, "--zenoh-mode", self.mode]
+        for ep in self.connect:
+            out += ["--connect", ep]
+        if self.config_file:
+            out += ["--zenoh-config", self.config_file]
+        if self.scouting:
+            out.append("--scouting")
+        return out
+
+    def zenoh_config(self) -> zenoh.Config:
+        conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        if not self.scouting:
+            conf.insert_json5("scouting/multicast/enabled", "false")
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(self.listen))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+        return conf
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM so a process leaves its loop and closes its session cleanly."""
+
+    def __init__(self, install: bool = True):
+        self.event = threading.Event()
+        if install and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, self._handle)
+            signal.signal(signal.SIGTERM, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        self.event.set()
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+    def set(self) -> None:
+        self.event.set()
+
+    def wait(self, timeout: float) -> bool:
+        return self.event.wait(timeout)
+
+
+class Node:
+    """A process's presence on the bus: session, liveliness token, events, rejects.
+
+    Subclasses (the world, a robot, the recorder, the coordinator) declare their own
+    subscribers through `subscribe`, which decodes and validates, so a bad message is
+    counted and reported here and never reaches the core.
+    """
+
+    def __init__(self, opts: BusOptions, role: str, rid: int | str = 0):
+        self.opts = opts
+        self.keys = Keys(opts.namespace)
+        self.role = role
+        self.rid = rid
+        self.source = f"{role}/{rid}" if role == "robot" else role
+        self.session = zenoh.open(opts.zenoh_config())
+        self._declared: list = []
+        self._events_pub = self.session.declare_publisher(self.keys.events)
+        self.rejected = 0
+        self.rejected_by_key: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self.sim_time = 0.0
+        self.token = None
+
+    # ---------------------------------------------------------------- presence
+    def announce(self) -> None:
+        """Declare the liveliness token: from now on others see this process."""
+        self.token = self.session.liveliness().declare_token(self.keys.alive(self.role, self.rid))
+
+    def publisher(self, key: str):
+        pub = self.session.declare_publisher(key)
+        self._declared.append(pub)
+        return pub
+
+    def subscribe(self, key: str, kind, handler: Callable, raw: bool = False):
+        """Subscribe with validation: `handler(msg, key)` only ever sees a valid message."""
+
+        def callback(sample: zenoh.Sample) -> None:
+            keystr = str(sample.key_expr)
+            data = sample.payload.to_bytes()
+            if raw:
+                handler(data, keystr)
+                return
+            try:
+                msg = codec.decode(data, kind)
+            except codec.Rejected as exc:
+                self.reject(keystr, str(exc))
+                return
+            handler(msg, keystr)
+
+        sub = self.session.declare_subscriber(key, callback)
+        self._declared.append(sub)
+        return sub
+
+    def reject(self, key: str, reason: str) -> None:
+        with self._lock:
+            self.rejected += 1
+            self.rejected_by_key[key] = self.rejected_by_key.get(key, 0) + 1
+        self.event("warning", "rejected_message", f"{self.source} rejected a message on {key}: {reason}",
+                   robot=Keys.robot_id(key) or 0)
+
+    def event(self, level: str, kind: str, message: str, robot: int = 0, step: int = -1) -> None:
+        ev = Event(t=float(self.sim_time), source=self.source, level=level, kind=kind, message=message,
+                   robot=robot, step=step)
+        try:
+            self._events_pub.put(codec.encode(ev))
+        except Exception:  # session already closing: the event cannot be delivered
+            pass
+
+    # ---------------------------------------------------------------- config
+    def fetch_config(self, timeout: float = 30.0, stop: StopFlag | None = None) -> bytes:
+        """Ask the coordinator's queryable for the resolved scenario, retrying until it answers."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not (stop and stop):
+            for reply in self.session.get(self.keys.config, timeout=1.0):
+                if reply.ok is not None:
+                    return reply.ok.payload.to_bytes()
+            time.sleep(0.2)
+        raise TimeoutError(f"no scenario on {self.keys.config} within {timeout:.0f} s "
+                           "(is the coordinator running, and are the endpoints right?)")
+
+    # ---------------------------------------------------------------- shutdown
+    def close(self) -> None:
+        """Undeclare everything and close the session (avoids zenoh's hang at exit)."""
+        for entity in reversed(self._declared):
+            try:
+                entity.undeclare()
+            except Exception:
+                pass
+        self._declared.clear()
+        if self.token is not None:
+            try:
+                self.token.undeclare()
+            except Exception:
+                pass
+            self.token = None
+        try:
+            self._events_pub.undeclare()
+        except Exception:
+            pass
+        try:
+            self.session.close()
+        except Exception:
+            pass

@@ -1,0 +1,338 @@
+"""Scenario schema: a TOML file validated into typed structs, with `--set` overrides.
+
+Every section is a struct that forbids unknown keys, so a typo is an error that names the
+key and lists the valid ones instead of being silently ignored.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import msgspec
+
+from protocol.params import RobotParams
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; the text says which key and why."""
+
+
+class _Section(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    def __post_init__(self) -> None:
+        for name in self.__struct_fields__:
+            value = getattr(self, name)
+            if type(value) is float and not math.isfinite(value):
+                raise ValueError(f"`{name}` must be a finite number")
+        self.check()
+
+    def check(self) -> None:
+        """Range checks of a section; raise ValueError naming the key."""
+
+
+def _positive(section: _Section, *names: str) -> None:
+    for name in names:
+        if getattr(section, name) <= 0:
+            raise ValueError(f"`{name}` must be > 0, got {getattr(section, name)}")
+
+
+class Sim(_Section):
+    duration: float = 20.0  # simulated seconds
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    seed: int = 1
+    control_period: float = 0.01  # 100 Hz control
+    physics_substep: float = 0.001  # 1 ms physics
+    lockstep_timeout: float = 3.0  # wall seconds the world waits for a cmd before failing a robot
+    neighbour_timeout: float = 3.0  # wall seconds a robot waits for its neighbour's pose
+    on_robot_failure: Literal["continue", "abort"] = "continue"
+    startup_timeout: float = 30.0  # wall seconds to wait for every process to come up
+
+    def check(self) -> None:
+        _positive(self, "duration", "control_period", "physics_substep", "lockstep_timeout",
+                  "neighbour_timeout", "startup_timeout")
+        ratio = self.control_period / self.physics_substep
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError("`control_period` must be a whole multiple of `physics_substep`")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_period / self.physics_substep))
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.control_period))
+
+
+class Robots(_Section):
+    count: int = 3
+    spacing: float = 0.6096  # desired inter-vehicle spacing delta [m]
+    start: list[list[float]] = []  # [[x, y, phi], ...] of axle midpoints; default: a column along -x
+    topology: Literal["ring", "chain"] = "ring"
+    coordination_start: float = 3.0  # s; before it every robot tracks its own virtual reference
+
+    def check(self) -> None:
+        if not 1 <= self.count <= 10000:
+            raise ValueError(f"`count` must be between 1 and 10000, got {self.count}")
+        if self.spacing < 0:
+            raise ValueError("`spacing` must be >= 0")
+        if self.start:
+            if len(self.start) != self.count:
+                raise ValueError(f"`start` has {len(self.start)} poses but `count` is {self.count}")
+            for i, pose in enumerate(self.start):
+                if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
+                    raise ValueError(f"`start[{i}]` must be [x, y, phi] finite numbers")
+
+    def start_poses(self) -> list[tuple[float, float, float]]:
+        if self.start:
+            return [tuple(p) for p in self.start]  # type: ignore[misc]
+        return [(-i * self.spacing, 0.0, 0.0) for i in range(self.count)]
+
+
+class Profile(_Section):
+    """Piecewise-linear velocity profile of the virtual reference (breakpoints in time)."""
+
+    t: list[float] = msgspec.field(default_factory=lambda: [0.0, 1.0, 4.0, 5.0, 20.0])
+    v: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.3, 0.3, 0.0, 0.0])
+    omega: list[float] = []  # same length as t; empty = straight line
+
+    def check(self) -> None:
+        if len(self.t) < 2 or len(self.t) != len(self.v):
+            raise ValueError("`t` and `v` must have the same length, at least 2")
+        if self.omega and len(self.omega) != len(self.t):
+            raise ValueError("`omega` must be empty or as long as `t`")
+        if any(b <= a for a, b in zip(self.t, self.t[1:])):
+            raise ValueError("`t` must be strictly increasing")
+
+
+class Control(_Section):
+    mode: Literal["track", "open_loop"] = "track"
+    k_x: float = 4.0  # Eq. 7a [1/s]
+    k_y: float = 16.0  # Eq. 7b [1/m^2]
+    k_phi: float = 6.0  # Eq. 7b [1/m]
+    kp_v: float = 8.0  # Eq. 8, linear [N s/m]
+    ki_v: float = 20.0  # Eq. 8, linear [N/m]
+    kp_w: float = 0.4  # Eq. 8, angular [N m s]
+    ki_w: float = 1.0  # Eq. 8, angular [N m]
+    velocity_window: int = 4  # control steps over which encoder velocities are averaged
+    open_loop_torque: float = 0.13  # open_loop mode: torque on both wheels [N m]
+    open_loop_duration: float = 0.5  # open_loop mode: how long the torque is applied [s]
+
+    def check(self) -> None:
+        if self.velocity_window < 1:
+            raise ValueError("`velocity_window` must be >= 1")
+        for name in ("k_x", "k_y", "k_phi", "kp_v", "ki_v", "kp_w", "ki_w", "open_loop_duration"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"`{name}` must be >= 0")
+
+
+class Limiter(_Section):
+    enabled: bool = True
+    mu_nominal: float = 0.24  # the mu the limit is computed from (paper: 0.24)
+    safety: float = 1.0  # fraction of tau_max allowed (paper's conservative choice: 0.8)
+    mode: Literal["per_wheel", "curvature"] = "per_wheel"
+    adaptive: bool = False  # use the online friction estimate instead of mu_nominal
+
+    def check(self) -> None:
+        _positive(self, "mu_nominal")
+        if not 0 < self.safety <= 2:
+            raise ValueError(f"`safety` must be in (0, 2], got {self.safety}")
+
+
+class Estimator(_Section):
+    enabled: bool = True
+    slip_threshold: float = 0.02  # m/s of encoder-vs-camera speed difference that means slip
+    gain: float = 0.2  # low-pass gain of each update
+    camera_window: float = 0.2  # s of camera history used for the ground speed
+    initial_mu: float = 0.0  # 0 = start from limiter.mu_nominal
+
+
+class Motor(_Section):
+    model: Literal["envelope", "ideal"] = "envelope"
+
+
+class Patch(_Section, kw_only=True):
+    x_min: float
+    x_max: float
+    y_min: float = -1e3
+    y_max: float = 1e3
+    mu_s: float
+    mu_k: float = -1.0  # <0: same ratio to mu_s as the floor's
+
+    def check(self) -> None:
+        if self.x_max <= self.x_min or self.y_max <= self.y_min:
+            raise ValueError("a patch needs x_min < x_max and y_min < y_max")
+        _positive(self, "mu_s")
+
+
+class Surface(_Section):
+    mu_s: float = 0.24  # lowest static friction of the floor (the texture only adds grip)
+    mu_k: float = 0.24  # kinetic friction at the same spots
+    variation: float = 0.03  # texture amplitude, relative: mu in [mu_s, mu_s*(1+variation)]
+    length_scale: float = 0.4  # m, spatial scale of the texture
+    patches: list[Patch] = []
+
+    def check(self) -> None:
+        _positive(self, "mu_s", "mu_k", "length_scale")
+        if self.mu_k > self.mu_s:
+            raise ValueError("`mu_k` must not exceed `mu_s`")
+        if not 0 <= self.variation < 1:
+            raise ValueError("`variation` must be in [0, 1)")
+
+
+class World(_Section):
+    load_transfer: bool = False  # longitudinal load transfer with CoM height h
+    solver_iterations: int = 12
+
+
+class Camera(_Section):
+    rate: float = 30.0  # Hz
+    noise_xy: float = 0.001  # m, standard deviation
+    noise_phi: float = 0.001745  # rad (0.1 deg)
+    latency: float = 0.0  # s from capture to publication
+    drop_rate: float = 0.0  # probability a frame is lost
+
+    def check(self) -> None:
+        _positive(self, "rate")
+        if not 0 <= self.drop_rate < 1:
+            raise ValueError("`drop_rate` must be in [0, 1)")
+
+
+class Fault(_Section, kw_only=True):
+    kind: Literal["kill", "freeze_encoder", "comm_loss"]
+    robot: int
+    t: float
+    duration: float = 0.0  # for freeze_encoder / comm_loss; 0 = until the end
+
+
+class Recorder(_Section):
+    enabled: bool = True
+    flush_interval: float = 1.0  # s of wall time between chunk flushes
+
+
+class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    name: str = "unnamed"
+    description: str = ""
+    sim: Sim = msgspec.field(default_factory=Sim)
+    robots: Robots = msgspec.field(default_factory=Robots)
+    params: RobotParams = msgspec.field(default_factory=RobotParams)
+    profile: Profile = msgspec.field(default_factory=Profile)
+    control: Control = msgspec.field(default_factory=Control)
+    limiter: Limiter = msgspec.field(default_factory=Limiter)
+    estimator: Estimator = msgspec.field(default_factory=Estimator)
+    motor: Motor = msgspec.field(default_factory=Motor)
+    surface: Surface = msgspec.field(default_factory=Surface)
+    world: World = msgspec.field(default_factory=World)
+    camera: Camera = msgspec.field(default_factory=Camera)
+    faults: list[Fault] = []
+    recorder: Recorder = msgspec.field(default_factory=Recorder)
+
+    def __post_init__(self) -> None:
+        for i, fault in enumerate(self.faults):
+            if not 1 <= fault.robot <= self.robots.count:
+                raise ValueError(f"faults[{i}].robot is {fault.robot}, but robots are 1..{self.robots.count}")
+
+
+# --------------------------------------------------------------------------- loading
+
+def _struct_for(path: list[str]) -> type | None:
+    """The struct type at a dotted path, or None when the path is not a struct."""
+    kind: Any = Scenario
+    for part in path:
+        fields = {f.name: f.type for f in msgspec.structs.fields(kind)}
+        kind = fields.get(part)
+        if kind is None or not (isinstance(kind, type) and issubclass(kind, msgspec.Struct)):
+            return None
+    return kind
+
+
+def _field_names(kind: type) -> list[str]:
+    return [f.name for f in msgspec.structs.fields(kind)]
+
+
+def _check_keys(data: dict, path: list[str]) -> None:
+    """Raise ScenarioError for the first unknown key, listing the valid ones."""
+    kind = _struct_for(path) if path else Scenario
+    if kind is None:
+        return
+    valid = _field_names(kind)
+    for key, value in data.items():
+        dotted = ".".join(path + [key])
+        if key not in valid:
+            where = f"[{'.'.join(path)}]" if path else "the top level"
+            raise ScenarioError(f"unknown key `{dotted}`; valid keys in {where}: {', '.join(valid)}")
+        if isinstance(value, dict):
+            _check_keys(value, path + [key])
+
+
+def from_dict(data: dict, source: str = "scenario") -> Scenario:
+    """Validate a plain dict into a Scenario, with errors that name the key."""
+    _check_keys(data, [])
+    try:
+        return msgspec.convert(data, Scenario)
+    except msgspec.ValidationError as exc:
+        text = str(exc)
+        if " - at `$." in text:
+            msg, _, where = text.rpartition(" - at `$.")
+            text = f"`{where.rstrip('`')}`: {msg}"
+        raise ScenarioError(f"{source}: {text}") from None
+
+
+def parse_value(text: str) -> Any:
+    """A `--set` value as TOML (numbers, booleans, arrays, inline tables); else a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply `dotted.key=value` overrides to a scenario dict (copy); unknown keys are errors."""
+    data = msgspec.to_builtins(data)
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ScenarioError(f"--set needs key=value, got `{item}`")
+        path = key.split(".")
+        parent = _struct_for(path[:-1])
+        if parent is None:
+            head = path[0]
+            raise ScenarioError(
+                f"unknown key `{key}`: `{'.'.join(path[:-1]) or head}` is not a section; "
+                f"sections: {', '.join(n for n in _field_names(Scenario) if _struct_for([n]))}")
+        if path[-1] not in _field_names(parent):
+            raise ScenarioError(
+                f"unknown key `{key}`; valid keys in [{'.'.join(path[:-1])}]: {', '.join(_field_names(parent))}"
+                if len(path) > 1 else f"unknown key `{key}`; valid keys: {', '.join(_field_names(parent))}")
+        node = data
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+        node[path[-1]] = parse_value(raw.strip())
+    return data
+
+
+def load(path: str | Path, overrides: list[str] = (), seed: int | None = None) -> Scenario:
+    """Read, override and validate a scenario file."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    data = apply_overrides(data, list(overrides))
+    if seed is not None:
+        data.setdefault("sim", {})["seed"] = seed
+    return from_dict(data, str(path))
+
+
+def to_json(scenario: Scenario) -> bytes:
+    return msgspec.json.encode(scenario)
+
+
+def from_json(data: bytes) -> Scenario:
+    try:
+        return msgspec.json.decode(data, type=Scenario)
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ScenarioError(f"resolved scenario: {exc}") from None

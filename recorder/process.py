@@ -1,0 +1,305 @@
+"""The recorder process: everything under NS on the bus into one MCAP file.
+
+`platoon record --out FILE` (the CLI is coordinator/cli.py; this module gives it
+`add_arguments(parser)` and `run(args) -> int`). See docs/recording.md for the channels.
+
+Order of startup matters: the raw subscription to `NS/**` and the liveliness subscriber
+are declared *before* the recorder's liveliness token, and the coordinator starts the
+clock only once it sees the token, so no message of the run is missed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import sys
+import threading
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import msgspec
+import zenoh
+
+from protocol import codec
+from protocol.bus import BusOptions, Node, StopFlag
+from protocol.keys import Keys
+from protocol.messages import MESSAGE_TYPES, Control, Event, Message
+from recorder.foxglove import FoxgloveDeriver
+from recorder.mcap_writer import (LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA, REJECTED_SCHEMA,
+                                  REJECTED_SUFFIX, RecordingWriter, message_schema, schema_name)
+
+STOP_GRACE = 0.5  # wall seconds to wait for stragglers after a `stop` command
+
+_json_any = msgspec.json.Decoder()
+_enc = msgspec.json.Encoder()
+
+
+def _match(pattern: str, rel: str) -> bool:
+    """Segment-wise match of a MESSAGE_TYPES pattern (`*` = exactly one segment)."""
+    p, r = pattern.split("/"), rel.split("/")
+    return len(p) == len(r) and all(a == "*" or a == b for a, b in zip(p, r))
+
+
+def message_type_for(keys: Keys, key: str) -> type[Message] | None:
+    """The wire type of a key expression under the namespace, or None when unknown."""
+    if not key.startswith(keys.ns + "/"):
+        return None
+    rel = keys.relative(key)
+    for pattern, kind in MESSAGE_TYPES.items():
+        if _match(pattern, rel):
+            return kind
+    return None
+
+
+def _finite_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and value == value \
+        and abs(value) != float("inf")
+
+
+class Recorder:
+    """Classifies, validates and writes messages; the zenoh wiring is in `RecorderProcess`.
+
+    `on_message(key, data, wall_ns)` may be called from any thread.
+    """
+
+    def __init__(self, writer: RecordingWriter, keys: Keys, foxglove: bool = True):
+        self.writer = writer
+        self.keys = keys
+        self.deriver = FoxgloveDeriver(keys) if foxglove else None
+        self.sim_time = 0.0
+        self.rejected = 0
+        self.rejected_by_key: dict[str, int] = {}
+        self.skipped = 0
+        self.stop_requested_at: float | None = None  # monotonic time a `stop` command arrived
+        self.rejected_topic = f"{keys.ns}/{REJECTED_SUFFIX}"
+        self.liveliness_topic = f"{keys.ns}/{LIVELINESS_SUFFIX}"
+        self._types: dict[str, type[Message] | None] = {}
+
+    @staticmethod
+    def ns_time(t: float) -> int:
+        return max(0, int(round(t * 1e9)))
+
+    def _kind(self, key: str):
+        try:
+            return self._types[key]
+        except KeyError:
+            kind = self._types[key] = message_type_for(self.keys, key)
+            return kind
+
+    def on_message(self, key: str, data: bytes, wall_ns: int | None = None) -> None:
+        wall_ns = time.time_ns() if wall_ns is None else wall_ns
+        if key == self.keys.config:
+            self.skipped += 1
+            return
+        w = self.writer
+        with w.lock:
+            kind = self._kind(key)
+            if kind is not None:
+                try:
+                    msg = codec.decode(data, kind)
+                except codec.Rejected as exc:
+                    self._reject(key, str(exc), data, wall_ns)
+                    return
+                t = getattr(msg, "t", None)
+                if t is not None:
+                    self.sim_time = float(t)
+                log_ns = self.ns_time(self.sim_time)
+                w.write(key, log_ns, wall_ns, data, schema_name(kind), message_schema(kind))
+                if self.deriver is not None:
+                    for d in self.deriver.derive(key, msg):
+                        w.write(d.topic, log_ns, wall_ns, d.data, d.schema_name, d.schema)
+                if isinstance(msg, Control) and msg.command == "stop" and self.stop_requested_at is None:
+                    self.stop_requested_at = time.monotonic()
+                return
+            # a key without a known type: keep it if it is JSON at all
+            try:
+                value = _json_any.decode(data)
+            except (msgspec.DecodeError, ValueError) as exc:
+                self._reject(key, f"no known type and not valid JSON: {exc}", data, wall_ns)
+                return
+            t = value.get("t") if isinstance(value, dict) else None
+            log_ns = self.ns_time(t if _finite_number(t) else self.sim_time)
+            w.write(key, log_ns, wall_ns, data, "json", PERMISSIVE_SCHEMA)
+
+    def _reject(self, key: str, reason: str, data: bytes, wall_ns: int) -> None:
+        self.rejected += 1
+        self.rejected_by_key[key] = self.rejected_by_key.get(key, 0) + 1
+        record = {"key": key, "reason": reason, "payload": data.decode("utf-8", errors="replace")}
+        self.writer.write(self.rejected_topic, self.ns_time(self.sim_time), wall_ns, _enc.encode(record),
+                          "platoon.Rejected", REJECTED_SCHEMA)
+
+    def on_liveliness(self, key: str, alive: bool, wall_ns: int | None = None) -> None:
+        wall_ns = time.time_ns() if wall_ns is None else wall_ns
+        rel = self.keys.relative(key).split("/")
+        role = rel[1] if len(rel) > 1 else ""
+        rid = "/".join(rel[2:]) if len(rel) > 2 else ""
+        with self.writer.lock:
+            record = {"t": self.sim_time, "key": key, "role": role, "id": rid, "alive": alive}
+            self.writer.write(self.liveliness_topic, self.ns_time(self.sim_time), wall_ns, _enc.encode(record),
+                              "platoon.Liveliness", LIVELINESS_SCHEMA)
+
+    def write_event(self, source: str, level: str, kind: str, message: str) -> bytes:
+        """Write an Event of the recorder's own straight into the file; returns its payload."""
+        with self.writer.lock:
+            ev = Event(t=self.sim_time, source=source, level=level, kind=kind, message=message)
+            data = codec.encode(ev)
+            self.writer.write(self.keys.events, self.ns_time(self.sim_time), time.time_ns(), data,
+                              schema_name(Event), message_schema(Event))
+            return data
+
+
+class RecorderProcess:
+    """Zenoh wiring of a `Recorder`: subscriptions, token, config, shutdown."""
+
+    def __init__(self, opts: BusOptions, out: Path, flush_interval: float | None = None,
+                 foxglove: bool = True, log=print):
+        self.opts = opts
+        self.out = out
+        self.log = log
+        self.flush_override = flush_interval
+        self.writer = RecordingWriter(out, flush_interval=flush_interval if flush_interval else 1.0)
+        self.node = Node(opts, "recorder")
+        self.recorder = Recorder(self.writer, self.node.keys, foxglove=foxglove)
+        self._live_sub = None
+        self._started_wall = datetime.now(timezone.utc)
+        self.scenario_name: str | None = None
+
+    def start(self) -> None:
+        keys = self.node.keys
+        rec = self.recorder
+        self.node.subscribe(keys.all, None, lambda data, key: rec.on_message(key, data, time.time_ns()), raw=True)
+
+        def on_live(sample: zenoh.Sample) -> None:
+            try:
+                rec.on_liveliness(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, time.time_ns())
+            except Exception as exc:  # never let a callback die silently mid-run
+                self.log(f"recorder: liveliness record failed: {exc}", file=sys.stderr)
+
+        self._live_sub = self.node.session.liveliness().declare_subscriber(keys.alive_all, on_live, history=True)
+        self.writer.add_metadata("recording", {
+            "namespace": keys.ns, "started_at": self._started_wall.isoformat(timespec="seconds"),
+            "host": socket.gethostname(), "recorder": "platoon-sim recorder",
+            "log_time": "simulation time [ns]", "publish_time": "wall time at receipt [ns since Unix epoch]"})
+        self.node.announce()
+
+    def store_config(self, data: bytes) -> None:
+        text = data.decode("utf-8", errors="replace")
+        self.writer.add_metadata("scenario", {"json": text})
+        try:
+            cfg = json.loads(text)
+        except ValueError:
+            cfg = None
+        if isinstance(cfg, dict):
+            self.scenario_name = str(cfg.get("name", "")) or None
+            interval = (cfg.get("recorder") or {}).get("flush_interval") if isinstance(cfg.get("recorder"), dict) else None
+            if self.flush_override is None and _finite_number(interval) and interval > 0:
+                self.writer.flush_interval = float(interval)
+
+    def finish(self) -> None:
+        """Stop receiving, write the summary and close the file and the session."""
+        if self._live_sub is not None:
+            try:
+                self._live_sub.undeclare()
+            except Exception:
+                pass
+            self._live_sub = None
+        for entity in list(self.node._declared):  # stop the NS/** subscription before the last event
+            try:
+                entity.undeclare()
+            except Exception:
+                pass
+        self.node._declared.clear()
+        rec = self.recorder
+        if rec.rejected:
+            keys = ", ".join(f"{k} ({n})" for k, n in sorted(rec.rejected_by_key.items()))
+            text = f"recorder rejected {rec.rejected} message(s): {keys}"
+            rec.write_event(self.node.source, "warning", "rejected_messages", text)
+            self.node.sim_time = rec.sim_time
+            self.node.event("warning", "rejected_messages", text)
+        try:
+            self.writer.close()
+        finally:
+            self.node.close()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of `platoon record` (the zenoh options are added by the CLI)."""
+    parser.add_argument("--out", "-o", required=True, metavar="FILE", help="MCAP file to write")
+    parser.add_argument("--no-config", action="store_true",
+                        help="do not ask the coordinator for the scenario (record without it)")
+    parser.add_argument("--config-timeout", type=float, default=30.0, metavar="S",
+                        help="seconds to wait for the scenario on NS/config (default 30); "
+                             "on timeout the recorder warns and records without it")
+    parser.add_argument("--flush-interval", type=float, default=None, metavar="S",
+                        help="wall seconds between chunk flushes (default: the scenario's "
+                             "recorder.flush_interval, else 1)")
+    parser.add_argument("--no-foxglove", action="store_true", help="do not write the derived /foxglove/* channels")
+    parser.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Record until SIGINT/SIGTERM or a `stop` on NS/sim/control; 0 on a clean finish."""
+    quiet = getattr(args, "quiet", False)
+
+    def log(*parts, file=None):
+        if not quiet or file is sys.stderr:
+            print(*parts, file=file or sys.stdout, flush=True)
+
+    out = Path(args.out)
+    if out.parent and not out.parent.exists():
+        print(f"error: cannot write {out}: directory {out.parent} does not exist", file=sys.stderr)
+        return 2
+    if args.flush_interval is not None and not args.flush_interval > 0:
+        print("error: --flush-interval must be > 0", file=sys.stderr)
+        return 2
+    stop = StopFlag()
+    opts = BusOptions.from_args(args)
+    try:
+        proc = RecorderProcess(opts, out, flush_interval=args.flush_interval,
+                               foxglove=not getattr(args, "no_foxglove", False), log=log)
+    except OSError as exc:
+        print(f"error: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # zenoh could not open (bad endpoint, port in use)
+        print(f"error: recorder cannot join the bus: {exc}", file=sys.stderr)
+        return 1
+    rec = proc.recorder
+    try:
+        proc.start()
+        log(f"recorder: writing {out} (namespace {opts.namespace})")
+        if not args.no_config:
+            try:
+                data = proc.node.fetch_config(timeout=args.config_timeout, stop=stop)
+                proc.store_config(data)
+                log(f"recorder: scenario {proc.scenario_name or '(unnamed)'} stored")
+            except TimeoutError as exc:
+                if not stop:
+                    log(f"recorder: warning: {exc}; recording without the scenario", file=sys.stderr)
+        while not stop:
+            if rec.stop_requested_at is not None and time.monotonic() - rec.stop_requested_at >= STOP_GRACE:
+                break
+            stop.wait(0.05)
+    finally:
+        proc.finish()
+    counts = proc.writer.counts
+    log(f"recorder: {proc.writer.message_count} messages on {len(counts)} channels -> {out}")
+    if rec.rejected:
+        log(f"recorder: {rec.rejected} rejected message(s) on {rec.rejected_topic}", file=sys.stderr)
+    else:
+        log("recorder: 0 rejected messages")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (`python -m recorder.process`), with the zenoh options."""
+    from protocol.bus import add_bus_args
+
+    parser = argparse.ArgumentParser(prog="platoon record", description="record the bus to MCAP")
+    add_arguments(parser)
+    add_bus_args(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""The paper's results table, accumulated from messages.
+
+Fed the same messages live (by the coordinator) or from a recording (by `platoon
+report`), so the table printed at the end of a run and the report never disagree.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from protocol.messages import CameraPoses, Pose, Status, Truth
+
+
+@dataclass
+class RobotResult:
+    id: int
+    truth: tuple[float, float] = (math.nan, math.nan)
+    encoder: tuple[float, float] = (math.nan, math.nan)
+    camera: tuple[float, float] = (math.nan, math.nan)
+    slip_time: float = 0.0
+    max_slip_speed: float = 0.0
+    saturated_steps: int = 0
+    status_steps: int = 0
+    spacing_sq: float = 0.0
+    spacing_max: float = 0.0
+    spacing_n: int = 0
+    failed: bool = False
+    mu_estimate: float = math.nan
+
+    @property
+    def encoder_vs_camera(self) -> float:
+        return math.hypot(self.encoder[0] - self.camera[0], self.encoder[1] - self.camera[1])
+
+    @property
+    def encoder_vs_truth(self) -> float:
+        return math.hypot(self.encoder[0] - self.truth[0], self.encoder[1] - self.truth[1])
+
+    @property
+    def spacing_rms(self) -> float:
+        return math.sqrt(self.spacing_sq / self.spacing_n) if self.spacing_n else math.nan
+
+    @property
+    def saturated_fraction(self) -> float:
+        return self.saturated_steps / self.status_steps if self.status_steps else 0.0
+
+
+@dataclass
+class RunSummary:
+    """Accumulates per-robot results; `spacing` and `coordination_start` from the scenario."""
+
+    n: int
+    dt: float
+    spacing: float
+    coordination_start: float
+    robots: dict[int, RobotResult] = field(default_factory=dict)
+    last_t: float = 0.0
+    events: dict[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.robots = {i: RobotResult(i) for i in range(1, self.n + 1)}
+
+    @classmethod
+    def for_scenario(cls, sc) -> "RunSummary":
+        return cls(sc.robots.count, sc.sim.control_period, sc.robots.spacing, sc.robots.coordination_start)
+
+    def on_truth(self, msg: Truth) -> None:
+        self.last_t = max(self.last_t, msg.t)
+        by_id = {}
+        for r in msg.robots:
+            res = self.robots.get(r.id)
+            if res is None:
+                continue
+            by_id[r.id] = r
+            res.truth = (r.x, r.y)
+            if not r.active:
+                res.failed = True
+            if any(w.slipping for w in r.wheels):
+                res.slip_time += self.dt
+            res.max_slip_speed = max(res.max_slip_speed, max(w.slip_speed for w in r.wheels))
+        if msg.t < self.coordination_start:
+            return
+        for rid, r in by_id.items():
+            pred = by_id.get(rid - 1)
+            if pred is None:
+                continue
+            gap = (pred.x - r.x) * math.cos(pred.phi) + (pred.y - r.y) * math.sin(pred.phi)
+            err = abs(gap - self.spacing)
+            res = self.robots[rid]
+            res.spacing_sq += err * err
+            res.spacing_n += 1
+            res.spacing_max = max(res.spacing_max, err)
+
+    def on_pose(self, rid: int, msg: Pose) -> None:
+        if rid in self.robots:
+            self.robots[rid].encoder = (msg.x, msg.y)
+
+    def on_status(self, rid: int, msg: Status) -> None:
+        res = self.robots.get(rid)
+        if res is None:
+            return
+        res.status_steps += 1
+        res.saturated_steps += int(msg.saturated_r or msg.saturated_l)
+        res.mu_estimate = msg.mu_estimate
+
+    def on_camera(self, msg: CameraPoses) -> None:
+        for r in msg.robots:
+            if r.id in self.robots:
+                self.robots[r.id].camera = (r.x, r.y)
+
+    def on_event(self, kind: str, rid: int = 0) -> None:
+        self.events[kind] = self.events.get(kind, 0) + 1
+        if kind == "robot_failed" and rid in self.robots:
+            self.robots[rid].failed = True
+
+    @property
+    def any_failed(self) -> bool:
+        return any(r.failed for r in self.robots.values())
+
+    def rows(self) -> list[dict]:
+        out = []
+        for r in self.robots.values():
+            out.append({
+                "id": r.id, "encoder_x": r.encoder[0], "encoder_y": r.encoder[1],
+                "camera_x": r.camera[0], "camera_y": r.camera[1], "truth_x": r.truth[0], "truth_y": r.truth[1],
+                "encoder_minus_camera": r.encoder_vs_camera, "encoder_minus_truth": r.encoder_vs_truth,
+                "spacing_rms": r.spacing_rms, "spacing_max": r.spacing_max if r.spacing_n else math.nan,
+                "slip_time": r.slip_time, "max_slip_speed": r.max_slip_speed,
+                "saturated_fraction": r.saturated_fraction, "mu_estimate": r.mu_estimate, "failed": r.failed,
+            })
+        return out
+
+
+def results_table(summary: RunSummary, title: str):
+    """A rich Table of the paper's final-position comparison plus spacing and slip."""
+    from rich.table import Table
+
+    t = Table(title=title)
+    for col, justify in [("robot", "right"), ("encoder x, y [m]", "right"), ("camera x, y [m]", "right"),
+                         ("|enc - cam| [m]", "right"), ("spacing err RMS / max [m]", "right"),
+                         ("slipping [s]", "right"), ("max slip [m/s]", "right"),
+                         ("limited [%]", "right"), ("status", "left")]:
+        t.add_column(col, justify=justify)
+
+    def pair(p):
+        return "-" if math.isnan(p[0]) else f"{p[0]:.3f}, {p[1]:.3f}"
+
+    for r in summary.robots.values():
+        spacing = "-" if not r.spacing_n else f"{r.spacing_rms:.3f} / {r.spacing_max:.3f}"
+        gap = r.encoder_vs_camera
+        t.add_row(str(r.id), pair(r.encoder), pair(r.camera), "-" if math.isnan(gap) else f"{gap:.3f}",
+                  spacing, f"{r.slip_time:.2f}", f"{r.max_slip_speed:.3f}", f"{100 * r.saturated_fraction:.0f}",
+                  "[red]FAILED[/red]" if r.failed else "ok")
+    return t

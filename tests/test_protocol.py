@@ -1,0 +1,112 @@
+"""The wire contract and the scenario schema reject bad input with a message naming it."""
+from __future__ import annotations
+
+import math
+
+import msgspec
+import pytest
+
+from coordinator.cli import main
+from protocol import codec
+from protocol.keys import Keys
+from protocol.messages import Cmd, Pose, RobotTruth, Sensors, Truth, WheelTruth
+from protocol.params import RobotParams, derived
+from protocol.scenario import ScenarioError, apply_overrides, from_dict, load, parse_value
+
+
+def test_roundtrip_every_field_survives():
+    wheel = WheelTruth(side="right", angle=1.0, rate=2.0, torque=0.1, force_long=0.5, force_lat=-0.1,
+                       normal=5.0, slip_speed=0.0, slipping=False)
+    msg = Truth(step=3, t=0.03, robots=[RobotTruth(id=1, x=1, y=2, phi=0.1, v=0.3, omega=0.0,
+                                                   wheels=[wheel, wheel])])
+    assert codec.decode(codec.encode(msg), Truth) == msg
+
+
+@pytest.mark.parametrize("payload, field", [
+    (b'{"step": 1, "t": 0.1, "tau_r": "x", "tau_l": 0}', "tau_r"),
+    (b'{"step": 1, "t": 0.1, "tau_l": 0}', "tau_r"),
+    (b'{"step": 1, "t": 0.1, "tau_r": null, "tau_l": 0}', "tau_r"),
+    (b'{"step": 1, "t": 0.1, "tau_r": 1e999, "tau_l": 0}', "tau_r"),
+])
+def test_bad_cmd_is_rejected_naming_the_field(payload, field):
+    with pytest.raises(codec.Rejected, match=field):
+        codec.decode(payload, Cmd)
+
+
+def test_nan_and_garbage_rejected():
+    with pytest.raises(codec.Rejected):
+        codec.decode(b'{"step": 1, "t": NaN, "x": 0, "y": 0, "phi": 0, "v": 0, "omega": 0}', Pose)
+    with pytest.raises(codec.Rejected):
+        codec.decode(b"\x00\xffnot json", Sensors)
+    # a NaN built in Python (msgspec.convert path) is caught by the struct itself
+    with pytest.raises(msgspec.ValidationError, match="tau_l"):
+        msgspec.convert({"step": 1, "t": 0.0, "tau_r": 0.0, "tau_l": math.nan}, Cmd)
+
+
+def test_keys_and_ids():
+    k = Keys("ns1")
+    assert k.pose(3) == "ns1/robot/3/pose"
+    assert Keys.robot_id("ns1/robot/12/cmd") == 12
+    assert Keys.robot_id("ns1/world/truth") is None
+    assert k.relative("ns1/world/truth") == "world/truth"
+
+
+def test_params_match_the_paper_and_design():
+    p = RobotParams()
+    d = derived(p, 0.24)
+    assert d["tau_max"] == pytest.approx(0.0920, abs=5e-4)
+    assert d["wheel_accel_at_tau_max"] == pytest.approx(40.85, abs=0.1)
+    # Eq. 2 inverted at tau_max gives mu N back
+    assert p.tau_max(0.24) * p.traction_per_torque == pytest.approx(0.24 * p.normal_load)
+
+
+def test_unknown_set_key_lists_valid_keys():
+    with pytest.raises(ScenarioError) as err:
+        apply_overrides({}, ["limiter.safty=0.8"])
+    assert "limiter.safty" in str(err.value) and "safety" in str(err.value)
+    with pytest.raises(ScenarioError, match="not a section"):
+        apply_overrides({}, ["nosuch.key=1"])
+
+
+def test_bad_values_name_the_key():
+    with pytest.raises(ScenarioError, match="limiter.safety"):
+        from_dict(apply_overrides({}, ["limiter.safety=\"high\""]))
+    with pytest.raises(ScenarioError, match="safety"):
+        from_dict(apply_overrides({}, ["limiter.safety=7"]))
+    with pytest.raises(ScenarioError, match="start"):
+        from_dict({"robots": {"count": 2, "start": [[0, 0, 0]]}})
+
+
+def test_parse_value_types():
+    assert parse_value("0.8") == 0.8
+    assert parse_value("false") is False
+    assert parse_value("[1, 2]") == [1, 2]
+    assert parse_value("lockstep") == "lockstep"
+
+
+def test_broken_scenario_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[limiter\nsafety = 1")
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load(bad)
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[limiter]\nsafty = 1\n")
+    with pytest.raises(ScenarioError, match="limiter.safty"):
+        load(typo)
+
+
+def test_cli_reports_user_errors_without_traceback(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[sim]\nduration = -1\n")
+    assert main(["params", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "duration" in err and "Traceback" not in err
+    assert main(["params", "--set", "limiter.bogus=1"]) == 2
+    assert "limiter.bogus" in capsys.readouterr().err
+
+
+def test_params_json(capsys):
+    import json
+    assert main(["params", "--json", "--set", "limiter.safety=0.8"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["derived"]["tau_limit"] == pytest.approx(0.8 * out["derived"]["tau_max"])
