@@ -281,9 +281,10 @@ class FoxgloveDeriver:
     def _camera(self, msg: CameraPoses) -> list[Derived]:
         if not msg.robots:
             return []
+        t = msg.t_capture if msg.t_capture > 0 else msg.t  # the poses are of the capture instant
         out = [Derived(TOPIC_TF, "foxglove.FrameTransforms", _enc.encode({"transforms": [
-            transform(msg.t, frame_id(r.id, "camera"), r.x, r.y, r.phi) for r in msg.robots]}))]
+            transform(t, frame_id(r.id, "camera"), r.x, r.y, r.phi) for r in msg.robots]}))]
         for r in msg.robots:
             out.append(Derived(pose_topic(r.id, "camera"), "foxglove.PoseInFrame",
-                               _enc.encode(pose_in_frame(msg.t, r.x, r.y, r.phi))))
+                               _enc.encode(pose_in_frame(t, r.x, r.y, r.phi))))
         return out

@@ -159,16 +159,31 @@ class RecorderProcess:
         self.log = log
         self.flush_override = flush_interval
         self.writer = RecordingWriter(out, flush_interval=flush_interval if flush_interval else 1.0)
-        self.node = Node(opts, "recorder")
+        try:
+            self.node = Node(opts, "recorder")
+        except BaseException:
+            self.writer.close()
+            raise
         self.recorder = Recorder(self.writer, self.node.keys, foxglove=foxglove)
         self._live_sub = None
+        self._sub = None
         self._started_wall = datetime.now(timezone.utc)
         self.scenario_name: str | None = None
 
     def start(self) -> None:
         keys = self.node.keys
         rec = self.recorder
-        self.node.subscribe(keys.all, None, lambda data, key: rec.on_message(key, data, time.time_ns()), raw=True)
+        failures = [0]
+
+        def on_sample(data: bytes, key: str) -> None:
+            try:
+                rec.on_message(key, data, time.time_ns())
+            except Exception as exc:  # disk full, ...: say so (a few times), keep the process alive
+                failures[0] += 1
+                if failures[0] <= 3:
+                    self.log(f"recorder: error: could not record a message on {key}: {exc}", file=sys.stderr)
+
+        self._sub = self.node.subscribe(keys.all, None, on_sample, raw=True)
 
         def on_live(sample: zenoh.Sample) -> None:
             try:
@@ -192,7 +207,8 @@ class RecorderProcess:
             cfg = None
         if isinstance(cfg, dict):
             self.scenario_name = str(cfg.get("name", "")) or None
-            interval = (cfg.get("recorder") or {}).get("flush_interval") if isinstance(cfg.get("recorder"), dict) else None
+            section = cfg.get("recorder")
+            interval = section.get("flush_interval") if isinstance(section, dict) else None
             if self.flush_override is None and _finite_number(interval) and interval > 0:
                 self.writer.flush_interval = float(interval)
 
@@ -204,12 +220,12 @@ class RecorderProcess:
             except Exception:
                 pass
             self._live_sub = None
-        for entity in list(self.node._declared):  # stop the NS/** subscription before the last event
+        if self._sub is not None:  # stop the NS/** subscription before publishing the last event
             try:
-                entity.undeclare()
+                self._sub.undeclare()  # (Node.close undeclares it again, harmlessly)
             except Exception:
                 pass
-        self.node._declared.clear()
+            self._sub = None
         rec = self.recorder
         if rec.rejected:
             keys = ", ".join(f"{k} ({n})" for k, n in sorted(rec.rejected_by_key.items()))

@@ -1,0 +1,126 @@
+"""`platoon info FILE`: what is in a recording.
+
+Duration (simulation time), channels with message counts and schema names, the scenario's
+name and key settings, the rejected-message count, and whether the file is complete.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from recorder.reader import RecordingError, RecordingSummary, is_internal, read_scenario, summary
+
+#: Scenario settings worth a line in `info`, as (section, key).
+KEY_SETTINGS = [
+    ("sim", "duration"), ("sim", "mode"), ("sim", "seed"), ("sim", "control_period"),
+    ("robots", "count"), ("robots", "topology"), ("robots", "spacing"),
+    ("limiter", "enabled"), ("limiter", "safety"), ("limiter", "mu_nominal"), ("limiter", "mode"),
+    ("surface", "mu_s"), ("surface", "mu_k"), ("motor", "model"), ("camera", "rate"),
+]
+
+
+def scenario_settings(scenario: dict) -> list[tuple[str, str]]:
+    out = []
+    for section, key in KEY_SETTINGS:
+        sec = scenario.get(section)
+        if isinstance(sec, dict) and key in sec:
+            out.append((f"{section}.{key}", json.dumps(sec[key])))
+    faults = scenario.get("faults")
+    if faults:
+        out.append(("faults", str(len(faults))))
+    return out
+
+
+def _fmt_time(ns: int | None) -> str:
+    return "-" if ns is None else f"{ns / 1e9:.3f} s"
+
+
+def describe(s: RecordingSummary, scenario: dict | None) -> dict:
+    """Everything `info` shows, as plain data (the `--json` output)."""
+    return {
+        "file": str(s.path), "size_bytes": s.size, "complete": not s.truncated,
+        "messages": s.message_count, "start_s": None if s.start_ns is None else s.start_ns / 1e9,
+        "end_s": None if s.end_ns is None else s.end_ns / 1e9, "duration_s": s.duration,
+        "namespace": s.namespace, "rejected": s.rejected_count,
+        "scenario": None if scenario is None else {
+            "name": scenario.get("name"), "description": scenario.get("description", ""),
+            "settings": dict(scenario_settings(scenario))},
+        "recording": s.metadata.get("recording", {}),
+        "channels": [{"topic": c.topic, "schema": c.schema_name, "encoding": c.message_encoding,
+                      "count": c.count} for c in s.channels],
+    }
+
+
+def print_info(s: RecordingSummary, scenario: dict | None, console: Console) -> None:
+    state = "complete" if not s.truncated else "[yellow]cut short (recorder killed?): read up to the last flush[/]"
+    console.print(f"[bold]{escape(str(s.path))}[/]  {s.size / 1e6:.2f} MB, {state}")
+    console.print(f"duration (sim): [bold]{s.duration:.3f} s[/]  ({_fmt_time(s.start_ns)} .. {_fmt_time(s.end_ns)}), "
+                  f"{s.message_count} messages, namespace {s.namespace or '?'}")
+    rec = s.metadata.get("recording", {})
+    if rec.get("started_at"):
+        console.print(f"recorded: {rec.get('started_at')} on {rec.get('host', '?')}")
+    if scenario is None:
+        console.print("scenario: [dim](none stored)[/]")
+    else:
+        console.print(f"scenario: [bold]{escape(str(scenario.get('name', '?')))}[/]"
+                      + (f" - {escape(str(scenario['description']))}" if scenario.get("description") else ""))
+        settings = scenario_settings(scenario)
+        if settings:
+            console.print(escape("  " + ", ".join(f"{k}={v}" for k, v in settings)))
+    rejected = s.rejected_count
+    console.print(f"rejected messages: [{'red' if rejected else 'green'}]{rejected}[/]")
+    table = Table(title="channels", show_lines=False)
+    table.add_column("topic", overflow="fold")
+    table.add_column("schema", overflow="fold")
+    table.add_column("messages", justify="right")
+    table.add_column("rate (sim Hz)", justify="right")
+    for c in sorted(s.channels, key=lambda c: (is_internal(c.topic), c.topic)):
+        rate = f"{c.count / s.duration:.1f}" if s.duration > 0 and c.count > 1 else "-"
+        table.add_row(escape(c.topic), escape(c.schema_name or "-"), str(c.count), rate)
+    console.print(table)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of `platoon info` (no zenoh options: it reads a file)."""
+    parser.add_argument("file", metavar="FILE", help="MCAP recording")
+    parser.add_argument("--json", action="store_true", help="print a JSON object instead of tables")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        s = summary(args.file)
+        raw = read_scenario(args.file)
+    except RecordingError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    scenario = None
+    if raw is not None:
+        try:
+            scenario = json.loads(raw)
+        except ValueError:
+            scenario = {"name": "(unreadable scenario metadata)"}
+        if not isinstance(scenario, dict):
+            scenario = {"name": "(unreadable scenario metadata)"}
+    if getattr(args, "json", False):
+        print(json.dumps(describe(s, scenario), indent=2))
+    else:
+        console = Console()
+        if not console.is_terminal:
+            console = Console(width=120)
+        print_info(s, scenario, console)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="platoon info", description="describe a recording")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

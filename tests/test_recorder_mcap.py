@@ -1,0 +1,290 @@
+"""Recorder core without zenoh: classification, schemas, Foxglove channels, reader, cuts."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import msgspec
+import msgspec.inspect as mi
+import pytest
+
+try:  # tests/ as a package or as a plain directory on sys.path
+    from tests.test_recorder_helpers import ROOT, check_schema, child_env, validate  # noqa: F401
+except ImportError:
+    from test_recorder_helpers import ROOT, check_schema, child_env, validate
+
+from protocol import codec
+from protocol.keys import Keys
+from protocol.messages import MESSAGE_TYPES, CameraPoses, CameraRobot, Control, Pose, RobotTruth, Truth, WheelTruth
+from recorder import foxglove, reader
+from recorder.mcap_writer import RecordingWriter, inline_json_schema
+from recorder.process import Recorder, message_type_for
+
+KEYS = Keys("platoon")
+
+
+def sample_value(t):
+    """A valid value of a msgspec type (from msgspec.inspect), for any message struct."""
+    if isinstance(t, mi.StructType):
+        return t.cls(**{f.name: sample_value(f.type) for f in t.fields})
+    if isinstance(t, mi.IntType):
+        return 2
+    if isinstance(t, mi.FloatType):
+        return 0.25
+    if isinstance(t, mi.BoolType):
+        return True
+    if isinstance(t, mi.StrType):
+        return "text"
+    if isinstance(t, mi.LiteralType):
+        return t.values[0]
+    if isinstance(t, (mi.ListType, mi.TupleType, mi.VarTupleType)):
+        item = getattr(t, "item_type", None) or t.item_types[0]
+        return [sample_value(item), sample_value(item)]
+    if isinstance(t, mi.DictType):
+        return {}
+    if isinstance(t, mi.UnionType):
+        return sample_value(t.types[0])
+    if isinstance(t, (mi.AnyType, mi.NoneType)):
+        return None
+    raise NotImplementedError(t)
+
+
+def sample(kind):
+    return sample_value(mi.type_info(kind))
+
+
+def key_for(pattern: str) -> str:
+    return "platoon/" + pattern.replace("*", "2")
+
+
+def test_every_key_pattern_maps_to_its_type():
+    for pattern, kind in MESSAGE_TYPES.items():
+        assert message_type_for(KEYS, key_for(pattern)) is kind
+    assert message_type_for(KEYS, "platoon/robot/2/x/pose") is None
+    assert message_type_for(KEYS, "platoon/robot/2") is None
+    assert message_type_for(KEYS, "other/sim/clock") is None
+
+
+def test_round_trip_every_message_type_with_schemas_and_metadata(tmp_path):
+    path = tmp_path / "all.mcap"
+    w = RecordingWriter(path, flush_interval=0)
+    rec = Recorder(w, KEYS)
+    sent = []
+    for i, (pattern, kind) in enumerate(MESSAGE_TYPES.items()):
+        msg = sample(kind)
+        if hasattr(msg, "t"):
+            msg = msgspec.structs.replace(msg, t=0.5 + i)
+        if isinstance(msg, Control):
+            msg = msgspec.structs.replace(msg, command="pause")
+        data = codec.encode(msg)
+        rec.on_message(key_for(pattern), data, wall_ns=1_000 + i)
+        sent.append((key_for(pattern), data, 0.5 + i))
+    scenario = json.dumps({"name": "round-trip", "robots": {"count": 3}})
+    w.add_metadata("scenario", {"json": scenario})
+    w.close()
+
+    got = [m for m in reader.iter_messages(path) if not m[0].startswith("/")]
+    assert [(k, d) for k, _, _, d in got] == [(k, d) for k, d, _ in sent]
+    for (key, _, t), (_, log_ns, pub_ns, _) in zip(sent, got):
+        assert log_ns == round(t * 1e9)
+    assert [p for _, _, p, _ in got] == [1_000 + i for i in range(len(sent))]
+    assert reader.read_scenario(path) == scenario.encode()
+
+    s = reader.summary(path)
+    assert not s.truncated
+    assert s.rejected_count == 0
+    for pattern, kind in MESSAGE_TYPES.items():
+        ch = s.channel(key_for(pattern))
+        assert ch is not None and ch.count == 1
+        assert ch.message_encoding == "json" and ch.schema_encoding == "jsonschema"
+        assert ch.schema_name == f"platoon.{kind.__name__}"
+        schema = json.loads(ch.schema)
+        check_schema(schema)
+        assert "$ref" not in json.dumps(schema)
+        payload = next(d for k, d, _ in sent if k == ch.topic)
+        validate(json.loads(payload), schema)
+    # every channel, Foxglove ones included, carries a valid schema its messages conform to
+    for ch in s.channels:
+        schema = json.loads(ch.schema)
+        if schema:
+            check_schema(schema)
+        for topic, _, _, data in reader.iter_messages(path, [ch.topic]):
+            validate(json.loads(data), schema)
+
+
+def test_inline_schema_equals_msgspec_schema_semantically():
+    for kind in MESSAGE_TYPES.values():
+        full = codec.schema(kind)
+        inl = inline_json_schema(full)
+        name = full["$ref"].rsplit("/", 1)[-1]
+        assert inl["title"] == name
+        assert inl["required"] == full["$defs"][name]["required"]
+        assert set(inl["properties"]) == set(full["$defs"][name]["properties"])
+
+
+def test_rejected_and_unknown_keys(tmp_path):
+    path = tmp_path / "rej.mcap"
+    w = RecordingWriter(path, flush_interval=0)
+    rec = Recorder(w, KEYS)
+    good = codec.encode(Pose(step=1, t=1.5, x=1, y=2, phi=0.1, v=0.2, omega=0.0))
+    rec.on_message("platoon/robot/1/pose", good)
+    rec.on_message("platoon/robot/1/pose", b'{"step":2,"t":1.6,"x":NaN,"y":0,"phi":0,"v":0,"omega":0}')
+    rec.on_message("platoon/robot/1/pose", b'{"step":2,"t":1.6,"x":1e999,"y":0,"phi":0,"v":0,"omega":0}')
+    rec.on_message("platoon/robot/1/cmd", b'{"step":"two","t":1.6,"tau_r":0,"tau_l":0}')
+    rec.on_message("platoon/robot/1/cmd", b"\xff\xfe not json")
+    rec.on_message("platoon/custom/thing", b'{"t": 2.5, "hello": 1}')
+    rec.on_message("platoon/custom/thing", b'{"hello": 2}')
+    rec.on_message("platoon/custom/raw", b"plain text")
+    rec.on_message("platoon/config", b'{"name": "not a message"}')
+    w.close()
+    assert rec.rejected == 5
+    s = reader.summary(path)
+    assert s.rejected_count == 5
+    assert s.count("platoon/robot/1/pose") == 1
+    assert s.count("platoon/custom/thing") == 2
+    assert s.channel("platoon/custom/thing").schema == b"{}"
+    assert s.channel("platoon/config") is None
+    rejected = [json.loads(d) for _, _, _, d in reader.iter_messages(path, ["platoon/_rejected"])]
+    assert [r["key"] for r in rejected] == ["platoon/robot/1/pose"] * 2 + ["platoon/robot/1/cmd"] * 2 + \
+        ["platoon/custom/raw"]
+    assert "NaN" in rejected[0]["payload"] and rejected[0]["reason"].startswith("Pose")
+    assert "out of range" in rejected[1]["reason"]
+    assert "\ufffd" in rejected[3]["payload"]  # invalid UTF-8 kept, with replacement characters
+    times = {k: [] for k in ("platoon/custom/thing", "platoon/_rejected")}
+    for topic, log_ns, _, _ in reader.iter_messages(path, list(times)):
+        times[topic].append(log_ns)
+    assert times["platoon/custom/thing"] == [2_500_000_000, 1_500_000_000]  # own t, else the last sim time
+    assert set(times["platoon/_rejected"]) == {1_500_000_000}
+
+
+def _truth(t, n=3):
+    wheels = [WheelTruth(side=s, angle=0.0, rate=0.0, torque=0.0, force_long=0.0, force_lat=0.0, normal=3.0,
+                         slip_speed=0.0, slipping=False) for s in ("right", "left")]
+    return Truth(step=int(t * 100), t=t, robots=[
+        RobotTruth(id=i + 1, x=-0.6 * i + t, y=0.01 * i, phi=0.1 * i, v=0.3, omega=0.0, wheels=wheels)
+        for i in range(n)])
+
+
+def test_foxglove_channels(tmp_path):
+    path = tmp_path / "fox.mcap"
+    w = RecordingWriter(path, flush_interval=0)
+    rec = Recorder(w, KEYS)
+    for k in range(30):
+        t = k * 0.01
+        rec.on_message("platoon/world/truth", codec.encode(_truth(t)))
+        rec.on_message("platoon/robot/2/pose", codec.encode(Pose(step=k, t=t, x=-0.6, y=0, phi=math.pi / 2,
+                                                                 v=0, omega=0)))
+    rec.on_message("platoon/camera/poses", codec.encode(CameraPoses(t=0.3, frame=9, robots=[
+        CameraRobot(id=1, x=0.3, y=0.0, phi=0.0)])))
+    w.close()
+    s = reader.summary(path)
+    assert s.channel("/foxglove/tf").schema_name == "foxglove.FrameTransforms"
+    assert s.channel("/foxglove/scene").schema_name == "foxglove.SceneUpdate"
+    assert s.channel("/foxglove/robot_2/encoder_pose").schema_name == "foxglove.PoseInFrame"
+    assert s.channel("/foxglove/robot_1/camera_pose").count == 1
+    assert s.count("/foxglove/tf") == 30 + 30 + 1
+    assert 3 <= s.count("/foxglove/scene") <= 5  # every 0.1 s of sim time, not every step
+    tfs = [json.loads(d) for _, _, _, d in reader.iter_messages(path, ["/foxglove/tf"])]
+    truth_tf = tfs[0]["transforms"]
+    assert [tf["child_frame_id"] for tf in truth_tf] == ["robot_1/truth", "robot_2/truth", "robot_3/truth"]
+    third = truth_tf[2]
+    assert third["parent_frame_id"] == "world"
+    assert third["translation"] == {"x": pytest.approx(-1.2), "y": pytest.approx(0.02), "z": 0.0}
+    q = third["rotation"]
+    assert math.isclose(2 * math.atan2(q["z"], q["w"]), 0.2) and q["x"] == q["y"] == 0.0
+    enc = tfs[1]["transforms"][0]
+    assert enc["child_frame_id"] == "robot_2/encoder"
+    assert math.isclose(enc["rotation"]["z"], math.sqrt(0.5))
+    assert tfs[-1]["transforms"][0]["timestamp"] == {"sec": 0, "nsec": 300_000_000}
+    scene = json.loads(next(reader.iter_messages(path, ["/foxglove/scene"]))[3])
+    ents = scene["entities"]
+    assert [e["id"] for e in ents[:3]] == ["robot_1/truth", "robot_2/truth", "robot_3/truth"]
+    cube = ents[0]["cubes"][0]
+    assert cube["size"] == {"x": 0.25, "y": 0.21, "z": 0.08}
+    assert ents[0]["frame_id"] == "robot_1/truth" and ents[0]["frame_locked"] is True
+    assert ents[0]["cubes"][0]["color"] != ents[1]["cubes"][0]["color"]
+    pose = json.loads(next(reader.iter_messages(path, ["/foxglove/robot_2/encoder_pose"]))[3])
+    assert pose["frame_id"] == "world" and pose["pose"]["position"]["x"] == -0.6
+    for name, schema in foxglove.SCHEMAS.items():
+        check_schema(schema)
+        assert schema["title"] == name
+
+
+def test_truncated_file_every_cut(tmp_path):
+    """Cut a file at every byte offset: the reader never raises and returns whole chunks only."""
+    path = tmp_path / "full.mcap"
+    w = RecordingWriter(path, flush_interval=0)
+    w.add_metadata("scenario", {"json": "{}"})
+    per_chunk = 5
+    for k in range(4):
+        for i in range(per_chunk):
+            n = k * per_chunk + i
+            w.write("platoon/sim/clock", n * 10_000_000, n, codec.encode(Control(command="start", t=n * 0.01)),
+                    "platoon.Clock", {"type": "object"})
+        w.flush()
+    w.close()
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    seen = set()
+    for end in range(8, len(data), 3):
+        cut.write_bytes(data[:end])
+        msgs = list(reader.iter_messages(cut))
+        assert len(msgs) % per_chunk == 0
+        assert [m[1] for m in msgs] == [n * 10_000_000 for n in range(len(msgs))]
+        s = reader.summary(cut)
+        assert s.message_count == len(msgs)
+        seen.add(len(msgs))
+    assert seen == {0, 5, 10, 15, 20}
+    assert reader.summary(path).truncated is False
+    cut.write_bytes(data[: len(data) // 2])
+    assert reader.summary(cut).truncated is True
+
+
+def test_killed_writer_is_readable_up_to_last_flush(tmp_path):
+    """A process writing through RecordingWriter, SIGKILLed: everything flushed is readable."""
+    path = tmp_path / "killed.mcap"
+    script = textwrap.dedent(f"""
+        import sys, time
+        from recorder.mcap_writer import RecordingWriter
+        w = RecordingWriter({str(path)!r}, flush_interval=0.1)
+        w.add_metadata("scenario", {{"json": '{{"name": "killed"}}'}})
+        for n in range(200):
+            w.write("platoon/sim/clock", n * 10_000_000, n, b'{{"step":%d,"t":%.2f}}' % (n, n / 100), "c", {{}})
+        time.sleep(0.5)  # longer than the flush interval: the flusher thread writes the chunk out
+        for n in range(200, 210):
+            w.write("platoon/sim/clock", n * 10_000_000, n, b'{{"step":%d,"t":%.2f}}' % (n, n / 100), "c", {{}})
+        print("ready", flush=True)
+        time.sleep(60)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, env=child_env(), stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5)
+    s = reader.summary(path)
+    assert s.truncated
+    msgs = list(reader.iter_messages(path))
+    assert 200 <= len(msgs) <= 210
+    assert [json.loads(m[3])["step"] for m in msgs] == list(range(len(msgs)))
+    assert reader.read_scenario(path) == b'{"name": "killed"}'
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(reader.RecordingError, match="no such file"):
+        list(reader.iter_messages(tmp_path / "nope.mcap"))
+    (tmp_path / "text.mcap").write_text("hello, not mcap")
+    with pytest.raises(reader.RecordingError, match=r"text\.mcap: not an MCAP recording"):
+        reader.summary(tmp_path / "text.mcap")
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    with pytest.raises(reader.RecordingError, match="empty"):
+        reader.read_scenario(tmp_path / "empty.mcap")
+    with pytest.raises(reader.RecordingError, match="directory"):
+        reader.summary(tmp_path)
