@@ -55,6 +55,8 @@ class Coordinator:
         self.changed = threading.Event()
         self.rejects_printed = 0
         self.failures: list[str] = []
+        self.started_at = time.monotonic()
+        self.run_wall_s = 0.0
         k = node.keys
         self._queryable = node.session.declare_queryable(k.config, self.on_query)
         node.subscribe(k.clock, Clock, self.on_clock)
@@ -228,6 +230,7 @@ def run(args) -> int:
             return 130
         node.announce()
         coord.control("start")
+        coord.started_at = time.monotonic()
         kills = sorted((f.t, f.robot) for f in sc.faults if f.kind == "kill")
         children = {c.name: c for c in (launcher.children if launcher else [])}
         steps = sc.sim.steps
@@ -252,6 +255,7 @@ def run(args) -> int:
                                           f"(status {c.proc.returncode}); its log ends:\n{c.tail()}")
                             stop.set()
             progress.update(task, completed=min(coord.step, steps))
+        coord.run_wall_s = time.monotonic() - coord.started_at
         interrupted = bool(stop) and not coord.complete.is_set()
     finally:
         coord.control("stop")
@@ -271,6 +275,7 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
             summary.robots[c.rid].failed = True
     if args.json:
         print(json.dumps({"scenario": sc.name, "complete": coord.complete.is_set() and not interrupted,
+                          "steps": coord.step, "run_wall_s": coord.run_wall_s,
                           "robots": summary.rows(), "events": summary.events,
                           "recording": str(record_path) if record else None}, default=float))
     else:
@@ -282,7 +287,7 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
         if rejected:
             out.print(f"rejected messages: {rejected} (see NS/events in the recording)")
         if record:
-            out.print(f"recording: {record_path}")
+            out.print("recording: made by the attached recorder" if args.attach else f"recording: {record_path}")
     if interrupted:
         console.print("[yellow]interrupted[/]: the run was stopped before the end")
         return 130

@@ -181,7 +181,7 @@ class Node:
             pass
 
     # ---------------------------------------------------------------- config
-    def fetch_config(self, timeout: float = 30.0, stop: StopFlag | None = None) -> bytes:
+    def fetch_config(self, timeout: float = 60.0, stop: StopFlag | None = None) -> bytes:
         """Ask the coordinator's queryable for the resolved scenario, retrying until it answers."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and not (stop and stop):

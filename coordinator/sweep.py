@@ -1,0 +1,58 @@
+"""`platoon sweep`: the in-process loop over a grid of scenario values, for fast studies.
+
+No zenoh and no processes: the same cores stepped in one process, so a grid of dozens of
+runs takes seconds. Each row is the run's worst robot (largest encoder error).
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import math
+
+from coordinator.inprocess import run_inprocess
+from coordinator.scenarios import load_scenario
+from protocol.scenario import ScenarioError
+
+
+def _grid(vary: list[str]) -> list[list[str]]:
+    axes = []
+    for item in vary:
+        key, sep, values = item.partition("=")
+        if not sep or not values:
+            raise ScenarioError(f"--vary needs KEY=V1,V2,..., got `{item}`")
+        axes.append([f"{key}={v}" for v in values.split(",")])
+    return [list(combo) for combo in itertools.product(*axes)] if axes else [[]]
+
+
+def run(args) -> int:
+    from rich.console import Console
+    from rich.progress import track
+    from rich.table import Table
+
+    grid = _grid(args.vary)
+    scenarios = [load_scenario(args.scenario, list(args.overrides) + combo, args.seed) for combo in grid]
+    rows = []
+    console = Console(stderr=True)
+    for combo, sc in track(list(zip(grid, scenarios)), description="sweeping", console=console,
+                           disable=args.json or not console.is_terminal):
+        res = run_inprocess(sc, trace=False).summary
+        robots = res.rows()
+        rows.append({
+            "set": combo,
+            "max_encoder_error": max(r["encoder_minus_truth"] for r in robots),
+            "max_spacing_rms": max((r["spacing_rms"] for r in robots if not math.isnan(r["spacing_rms"])),
+                                   default=math.nan),
+            "total_slip_time": sum(r["slip_time"] for r in robots),
+        })
+    if args.json:
+        for row in rows:
+            print(json.dumps(row))
+        return 0
+    table = Table(title=f"sweep of {args.scenario} ({len(rows)} runs, in-process)")
+    for col in ("values", "max |encoder - truth| [m]", "max spacing RMS [m]", "slip time, all robots [s]"):
+        table.add_column(col)
+    for row in rows:
+        table.add_row(" ".join(row["set"]) or "(as is)", f"{row['max_encoder_error']:.4f}",
+                      f"{row['max_spacing_rms']:.4f}", f"{row['total_slip_time']:.2f}")
+    Console().print(table)
+    return 0

@@ -1,0 +1,89 @@
+"""Helpers for the multi-process tests: start `platoon run` on a fresh port, read MCAP back."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from tests.conftest import ROOT, free_port, platoon_cmd
+
+
+class Run:
+    """One `platoon run` started as a real process on its own loopback port."""
+
+    def __init__(self, tmp: Path, scenario: str, *sets: str, seed: int | None = None, name: str = "run",
+                 extra: tuple[str, ...] = ()):
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.mcap = tmp / f"{name}.mcap"
+        self.logs = tmp / f"{name}-logs"
+        args = ["run", scenario, "--listen", self.endpoint, "--record", str(self.mcap), "--log-dir",
+                str(self.logs), "--quiet", "--json", "--namespace", f"t{self.port}"]
+        for s in sets:
+            args += ["--set", s]
+        if seed is not None:
+            args += ["--seed", str(seed)]
+        self.namespace = f"t{self.port}"
+        self.proc = subprocess.Popen(platoon_cmd(*args, *extra), cwd=ROOT, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True,
+                                     env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+    def wait(self, timeout: float = 120) -> tuple[int, dict | None, str]:
+        out, err = self.proc.communicate(timeout=timeout)
+        result = None
+        for line in out.splitlines():
+            if line.startswith("{"):
+                result = json.loads(line)
+        return self.proc.returncode, result, err
+
+    def children(self) -> list[int]:
+        """PIDs of this run's child processes (they connect to its endpoint)."""
+        pids = []
+        for d in Path("/proc").iterdir():
+            if not d.name.isdigit():
+                continue
+            try:
+                cmd = (d / "cmdline").read_bytes().decode(errors="replace").split("\0")
+            except OSError:
+                continue
+            if self.endpoint in cmd and "coordinator.cli" in cmd and "run" not in cmd:
+                pids.append(int(d.name))
+        return pids
+
+    def child_pid(self, role: str, rid: int | None = None) -> int | None:
+        for pid in self.children():
+            try:
+                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+            except OSError:
+                continue
+            if role in cmd and (rid is None or (f"{rid}" in cmd and "--id" in cmd)):
+                return pid
+        return None
+
+
+def wait_for(predicate, timeout: float, interval: float = 0.05):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    return predicate()
+
+
+def read_mcap(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:
+    """topic -> [(log_time, publish_time, payload)] of a complete, indexed MCAP file."""
+    out: dict[str, list] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append((message.log_time, message.publish_time, message.data))
+    return out
+
+
+def events(topics: dict, ns: str) -> list[dict]:
+    return [json.loads(p) for _, _, p in topics.get(f"{ns}/events", [])]
