@@ -280,7 +280,7 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
                           "recording": str(record_path) if record else None}, default=float))
     else:
         from rich.console import Console
-        out = Console()
+        out = Console(width=None if sys.stdout.isatty() else 140)
         out.print(results_table(summary, f"{sc.name}: final positions at t = {summary.last_t:.2f} s "
                                          f"(limiter {'on' if sc.limiter.enabled else 'off'})"))
         rejected = summary.events.get("rejected_message", 0)

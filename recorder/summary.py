@@ -26,6 +26,28 @@ class RobotResult:
     spacing_n: int = 0
     failed: bool = False
     mu_estimate: float = math.nan
+    # recent history by step, so the final comparison takes encoder, camera and truth at one instant
+    _truth_by_step: dict = field(default_factory=dict, repr=False)
+    _encoder_by_step: dict = field(default_factory=dict, repr=False)
+    _camera_by_step: dict = field(default_factory=dict, repr=False)
+
+    def _remember(self, book: dict, step: int, value) -> None:
+        book[step] = value
+        if len(book) > 64:
+            del book[min(book)]
+
+    def settle(self) -> None:
+        """Final positions at the last step for which encoder, camera (and truth) all exist."""
+        common = set(self._encoder_by_step) & set(self._camera_by_step)
+        if common:
+            step = max(common)
+            self.encoder = self._encoder_by_step[step]
+            self.camera = self._camera_by_step[step]
+            self.truth = self._truth_by_step.get(step, self.truth)
+        elif self._encoder_by_step:
+            step = max(self._encoder_by_step)
+            self.encoder = self._encoder_by_step[step]
+            self.truth = self._truth_by_step.get(step, self.truth)
 
     @property
     def encoder_vs_camera(self) -> float:
@@ -72,6 +94,7 @@ class RunSummary:
                 continue
             by_id[r.id] = r
             res.truth = (r.x, r.y)
+            res._remember(res._truth_by_step, msg.step, (r.x, r.y))
             if not r.active:
                 res.failed = True
             if any(w.slipping for w in r.wheels):
@@ -92,7 +115,9 @@ class RunSummary:
 
     def on_pose(self, rid: int, msg: Pose) -> None:
         if rid in self.robots:
-            self.robots[rid].encoder = (msg.x, msg.y)
+            res = self.robots[rid]
+            res.encoder = (msg.x, msg.y)
+            res._remember(res._encoder_by_step, msg.step, (msg.x, msg.y))
 
     def on_status(self, rid: int, msg: Status) -> None:
         res = self.robots.get(rid)
@@ -103,9 +128,14 @@ class RunSummary:
         res.mu_estimate = msg.mu_estimate
 
     def on_camera(self, msg: CameraPoses) -> None:
+        step = round(msg.t_capture / self.dt)
+        on_grid = abs(msg.t_capture / self.dt - step) < 1e-6  # captured at a control step: comparable
         for r in msg.robots:
             if r.id in self.robots:
-                self.robots[r.id].camera = (r.x, r.y)
+                res = self.robots[r.id]
+                res.camera = (r.x, r.y)
+                if on_grid:
+                    res._remember(res._camera_by_step, step, (r.x, r.y))
 
     def on_event(self, kind: str, rid: int = 0) -> None:
         self.events[kind] = self.events.get(kind, 0) + 1
@@ -116,7 +146,12 @@ class RunSummary:
     def any_failed(self) -> bool:
         return any(r.failed for r in self.robots.values())
 
+    def settle(self) -> None:
+        for r in self.robots.values():
+            r.settle()
+
     def rows(self) -> list[dict]:
+        self.settle()
         out = []
         for r in self.robots.values():
             out.append({
@@ -144,6 +179,7 @@ def results_table(summary: RunSummary, title: str):
     def pair(p):
         return "-" if math.isnan(p[0]) else f"{p[0]:.3f}, {p[1]:.3f}"
 
+    summary.settle()
     for r in summary.robots.values():
         spacing = "-" if not r.spacing_n else f"{r.spacing_rms:.3f} / {r.spacing_max:.3f}"
         gap = r.encoder_vs_camera

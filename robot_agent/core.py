@@ -1,0 +1,146 @@
+"""One robot's software as a plain object: sensors in, torque command out.
+
+Per control step k (sensors of step k, the neighbour's pose of step k-1):
+  encoder counts -> odometry pose, v, omega -> friction estimator (encoder side)
+  -> reference (virtual, or neighbour moved by the spacing) -> Eq. 5 error -> Eq. 7 outer loop
+  -> Eq. 8 inner loop -> Eq. 11 split -> motor clip -> limiter -> command
+  -> conditional integration (anti-windup) -> estimator learns the applied torques.
+No bus, no I/O: `robot_agent.process` wires it to zenoh, an in-process runner may step it
+directly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from protocol.messages import CameraPoses, Cmd, Pose, Sensors, Status
+from protocol.scenario import Fault, Scenario
+from robot_agent.controller import InnerLoop, OuterLoop, split_torques, tracking_error
+from robot_agent.encoder import Encoder
+from robot_agent.estimator import FrictionEstimator
+from robot_agent.limiter import TorqueLimiter, clip
+from robot_agent.odometry import Odometry, wrap_angle
+from robot_agent.reference import Reference, ReferenceGenerator
+
+
+@dataclass
+class StepOutput:
+    cmd: Cmd
+    pose: Pose
+    status: Status
+    reference: Reference  # what was tracked (diagnostics, not on the wire)
+
+
+def _active(fault: Fault, t: float) -> bool:
+    return fault.t <= t and (fault.duration <= 0 or t < fault.t + fault.duration)
+
+
+class RobotCore:
+    """The functional core of robot `robot_id` (1..N) of `scenario`.
+
+    initial_pose: where the odometry starts (default: the scenario's start pose, which is
+        also where the virtual reference starts; a different value starts the robot off
+        its reference).
+    predict_neighbour: predict the neighbour's step k-1 pose one control period forward
+        with its reported v, omega (default) or use it as it is (the paper).
+    """
+
+    def __init__(self, scenario: Scenario, robot_id: int, *,
+                 initial_pose: tuple[float, float, float] | None = None, predict_neighbour: bool = True):
+        if not 1 <= robot_id <= scenario.robots.count:
+            raise ValueError(f"robot id {robot_id} is not in 1..{scenario.robots.count}")
+        self.scenario = sc = scenario
+        self.robot_id = robot_id
+        p = self.params = sc.params
+        self.dt = sc.sim.control_period
+        start = sc.robots.start_poses()[robot_id - 1]
+        self.encoder = Encoder(p.encoder_cpr)
+        self.odometry = Odometry(p.r, p.b, self.encoder.rad_per_count,
+                                 initial_pose if initial_pose is not None else start, sc.control.velocity_window)
+        self.reference = ReferenceGenerator(sc, robot_id, start=start, predict_neighbour=predict_neighbour)
+        c = sc.control
+        self.outer = OuterLoop(c.k_x, c.k_y, c.k_phi)
+        # feed-forward accelerations bounded by what both motors at peak torque could give
+        a_max = 2.0 * p.motor_peak_torque / (p.r * p.m_eff)
+        alpha_max = 2.0 * p.motor_peak_torque * p.b / (p.r * p.I_eff)
+        self.inner = InnerLoop(p.m_eff, p.I_eff, c.kp_v, c.ki_v, c.kp_w, c.ki_w, p.r, p.b,
+                               a_max=a_max, alpha_max=alpha_max)
+        self._source: str | None = None
+        self.limiter = TorqueLimiter(p, sc.limiter)
+        self.estimator = FrictionEstimator(sc, robot_id)
+        self.faults = [f for f in sc.faults if f.robot == robot_id and f.kind in ("freeze_encoder", "comm_loss")]
+        self._t_prev: float | None = None
+        self.last: StepOutput | None = None
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def neighbour_id(self) -> int | None:
+        return self.reference.neighbour_id
+
+    def _fault(self, kind: str, t: float) -> bool:
+        return any(f.kind == kind and _active(f, t) for f in self.faults)
+
+    def needs_neighbour(self, step: int) -> bool:
+        """Whether the neighbour's pose of step-1 is required at `step`."""
+        return (step >= 1 and self.neighbour_id is not None
+                and not self._fault("comm_loss", step * self.dt))
+
+    @property
+    def mu_estimate(self) -> float:
+        return self.estimator.mu
+
+    # ------------------------------------------------------------------ inputs
+    def on_camera(self, frame: CameraPoses) -> None:
+        self.estimator.on_camera(frame)
+
+    def step(self, sensors: Sensors, neighbour: Pose | None) -> StepOutput:
+        sc, p = self.scenario, self.params
+        k, t = sensors.step, sensors.t
+        dt = t - self._t_prev if self._t_prev is not None and t > self._t_prev else self.dt
+        self._t_prev = t
+
+        # encoder, odometry, estimator (encoder side)
+        counts = self.encoder.read(sensors.wheel_angle_r, sensors.wheel_angle_l,
+                                   frozen=self._fault("freeze_encoder", t))
+        odo = self.odometry.update(t, *counts)
+        self.estimator.update(t, *self.encoder.angles(counts))
+
+        # reference
+        needed = self.needs_neighbour(k)
+        fresh = needed and neighbour is not None
+        lost = self.neighbour_id is not None and k >= 1 and not fresh
+        self.reference.neighbour_pose(neighbour if fresh else None)
+        ref = self.reference.at(t, fresh)
+        x_e, y_e, phi_e = tracking_error((ref.x, ref.y, ref.phi), (odo.x, odo.y, odo.phi))
+
+        # torques
+        peak = p.motor_peak_torque
+        if sc.control.mode == "open_loop":
+            tau = sc.control.open_loop_torque if t < sc.control.open_loop_duration else 0.0
+            demand = (tau, tau)
+            inner = None
+        else:
+            v_d, w_d = self.outer(x_e, y_e, phi_e, ref.v, ref.omega)
+            rebase = self._source is not None and ref.source != self._source
+            inner = self.inner(v_d, w_d, odo.v, odo.omega, dt, rebase=rebase)
+            demand = split_torques(inner.F, inner.tau_w, p.r, p.b)
+        raw = (clip(demand[0], peak), clip(demand[1], peak))
+        lim = self.limiter(*raw, mu_estimate=self.estimator.mu)
+        if inner is not None:
+            given = min(peak, lim.limit) if self.limiter.enabled else peak
+            sat = [(1 if d > 0 else -1) if abs(d) > given else 0 for d in demand]
+            self.inner.integrate(inner.v_e, inner.w_e, dt, sat[0], sat[1])
+        self.estimator.record_torque(t, lim.tau_r, lim.tau_l)
+        self._source = ref.source
+
+        out = StepOutput(
+            cmd=Cmd(step=k, t=t, tau_r=lim.tau_r, tau_l=lim.tau_l),
+            pose=Pose(step=k, t=t, x=odo.x, y=odo.y, phi=wrap_angle(odo.phi), v=odo.v, omega=odo.omega),
+            status=Status(step=k, t=t, tau_r_raw=raw[0], tau_l_raw=raw[1], tau_limit=lim.limit,
+                          saturated_r=lim.saturated_r, saturated_l=lim.saturated_l,
+                          encoder_r=counts[0], encoder_l=counts[1], x_e=x_e, y_e=y_e, phi_e=phi_e,
+                          mu_estimate=self.estimator.mu, x_ref=ref.x, y_ref=ref.y, phi_ref=wrap_angle(ref.phi),
+                          neighbour_lost=lost),
+            reference=ref,
+        )
+        self.last = out
+        return out

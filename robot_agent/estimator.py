@@ -1,0 +1,300 @@
+"""Online friction estimate from the encoders, the robot's own torques and the overhead
+camera (the paper's future work, Sec. 4, Eq. 16).
+
+Physics used (per wheel, any motion of the body):  I_wy theta'' = tau - r F,
+F the longitudinal ground force on the wheel. Removing the known torque's contribution,
+psi(t) = theta(t) - (double integral of tau / I_wy) has psi'' = -r F / I_wy, so a quadratic
+least-squares fit of psi over a short window gives the mean ground force
+F = -I_wy psi'' / r from encoder counts alone (no second difference of counts, which would
+be quantised to 34 rad/s^2). While the wheel rolls, |F| <= mu N; while it slides,
+|F_long| = mu N |slip_long| / |slip|. Which of the two holds is what the camera tells:
+
+1. On every new camera frame: linear fits over the last `estimator.camera_window` of
+   frames give the axle midpoint's ground velocity (longitudinal v, lateral v_lat, yaw
+   rate w); the same linear fit applied to the wheel angles interpolated at the frame
+   times gives each wheel's surface speed r theta'. slip = r theta' - (v +- b w) (right +).
+   The two are averaged by the same weights, so the comparison holds while accelerating.
+2. A wheel slides over a force window (half the camera window) when every evaluation
+   from EDGE_MARGIN camera windows before it to as long after it has |slip| above the
+   threshold (max(estimator.slip_threshold, 2.5 sigma_v), sigma_v the camera speed noise
+   from camera.noise_xy) with one sign, and the wheel or the ground moves faster than
+   V_MIN (no updates near standstill, where the camera noise is all there is). The
+   margins keep the stick/slip transitions, which the camera's averaging blurs, out of
+   the force window; a force fit whose residual shows the force changing inside the
+   window (more than RESIDUAL_MAX counts rms) is not used either, nor a window in which
+   the wheel's counts did not change at all (a locked wheel, or a frozen encoder: with
+   the camera seeing motion, that would look like a slide of mu = |tau| / (r N)).
+3. Then mu sample = sign(slip) F / N * |slip| / |slip_long| (the lateral share of the
+   slip, noise-debiased; mostly lateral slides are not used), N the static normal load.
+   Samples outside (MU_MIN, MU_MAX_FACTOR * mu_nominal), or below KAPPA * mu_hat unless the
+   slide has lasted more than two camera windows, are discarded (a false slip detection
+   on a rolling wheel would otherwise drag mu_hat toward the small rolling force).
+4. The samples feed a scalar Kalman filter: prior = the starting mu with PRIOR_REL (20 %,
+   the paper's uncertainty), sample noise SAMPLE_REL (3 %), and a random walk chosen so
+   that the steady-state gain is `estimator.gain`. So the first slide replaces the prior
+   almost at once and later samples are low-passed with `gain`; an innovation beyond
+   SURPRISE_SIGMAS re-opens the filter (the floor changed, e.g. a spill).
+   The published estimate (`mu`, what the adaptive limiter uses and Status reports) is
+   the filter mean less MARGIN_REL (3 %) once it has been learned from a slide: with the
+   limit exactly at the measured friction a saturated wheel would sit on the edge of
+   sliding, and the floor's texture varies by a few percent.
+5. While a wheel confidently rolls (|slip| < threshold / 2 throughout), |F| / N is a lower
+   bound of mu; the mean is raised toward it (gain * UP_FRACTION) if it exceeds it by
+   more than RAISE_MARGIN (with the adaptive limiter and safety <= 1 this never
+   triggers, as the limit keeps |F| / N <= mu_hat; it lets a low start value recover).
+
+Assumptions and limits: the applied torque is the commanded one (true below the motor
+envelope's knee, about 1.1 m/s of wheel surface speed); N is the static normal load
+(load transfer would bias the sample by a few percent); sliding measures mu_k, so with
+mu_k < mu_s the estimate is conservative; it only learns where the wheels slide, so a
+later patch of lower friction is found by sliding on it; estimates arrive about a camera
+window after the slip starts.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol.messages import CameraPoses
+from protocol.scenario import Scenario
+
+V_MIN = 0.03  # m/s; below this (wheel surface and ground) nothing is learned
+KAPPA = 0.4  # samples below KAPPA * mu_hat need a long slide to count
+MU_MIN = 0.01
+MU_MAX_FACTOR = 3.0  # samples above this times mu_nominal are implausible
+UP_FRACTION = 0.25  # raising mu_hat from a rolling lower bound uses gain * UP_FRACTION
+PRIOR_REL = 0.2  # uncertainty of the starting mu (the paper's 20 %)
+SAMPLE_REL = 0.03  # noise of one sliding sample (count quantisation), relative to mu_nominal
+MARGIN_REL = 0.03  # the published estimate sits this far below the filter mean once learned
+SURPRISE_SIGMAS = 4.0  # an innovation beyond this re-opens the estimate (the floor changed)
+RAISE_MARGIN = 0.10  # rolling lower bound must exceed mu_hat by this fraction
+NOISE_SIGMAS = 2.5  # slip threshold at least this many camera-speed standard errors
+HISTORY = 2.0  # s of encoder, camera and evaluation history kept
+MIN_FRAMES = 3
+EDGE_MARGIN = 0.25  # of the camera window: the slide must be seen this long before and after a force window
+RESIDUAL_MAX = 0.6  # counts; rms residual of the force fit above which a slide window is not used
+
+
+@dataclass(frozen=True)
+class SlipEval:
+    t: float  # centroid of the camera frames used
+    slip_r: float  # wheel surface speed minus ground speed at the contact [m/s]
+    slip_l: float
+    v: float  # ground longitudinal speed of the axle midpoint
+    v_lat: float  # ground lateral speed
+    omega: float  # ground yaw rate
+    sigma: float  # standard error of a camera speed estimate
+    moving_r: bool
+    moving_l: bool
+
+
+class FrictionEstimator:
+    def __init__(self, scenario: Scenario, robot_id: int):
+        p, est = scenario.params, scenario.estimator
+        self.robot_id = robot_id
+        self.enabled = est.enabled
+        self.r, self.b, self.I_wy = p.r, p.b, p.I_wy
+        self.N = p.normal_load
+        self.mu_nominal = scenario.limiter.mu_nominal
+        self.mean = est.initial_mu if est.initial_mu > 0 else self.mu_nominal  # filter state
+        self.learned = False  # whether a slide has been measured
+        self.gain = min(max(est.gain, 0.0), 1.0)
+        # scalar Kalman filter on mu: prior = the starting value, +-PRIOR_REL; samples +-SAMPLE_REL;
+        # the random walk Q makes `gain` the steady-state gain: Q = R g^2 / (1 - g)
+        self.P = (PRIOR_REL * self.mean) ** 2
+        self.R = (SAMPLE_REL * self.mu_nominal) ** 2
+        self.Q = math.inf if self.gain >= 1.0 else self.R * self.gain ** 2 / (1.0 - self.gain)
+        self.threshold = est.slip_threshold
+        frame_dt = 1.0 / scenario.camera.rate
+        self.camera_window = max(est.camera_window, (MIN_FRAMES - 0.5) * frame_dt)
+        self.force_window = max(0.5 * self.camera_window, 5 * scenario.sim.control_period)
+        self.edge_margin = EDGE_MARGIN * self.camera_window
+        self.noise_xy = scenario.camera.noise_xy
+        self.rad_per_count = 2.0 * math.pi / p.encoder_cpr
+        self._enc: deque[list[float]] = deque()  # [t, theta_r, theta_l, tau_r, tau_l]
+        self._cam: deque[tuple[float, float, float, float]] = deque()  # (t_capture, x, y, phi unwrapped)
+        self._evals: deque[SlipEval] = deque()
+        self._evaluated_until = -math.inf
+        # diagnostics
+        self.last_eval: SlipEval | None = None
+        self.sliding = (False, False)
+        self.samples = 0
+        self.last_sample: float | None = None
+
+    @property
+    def mu(self) -> float:
+        """The estimate the limiter uses: the filter's mean, less MARGIN_REL once it comes
+        from measured slides (their noise and the floor's texture must not put the limit
+        above the friction the wheels will meet next)."""
+        return self.mean * (1.0 - MARGIN_REL) if self.learned else self.mean
+
+    # ------------------------------------------------------------------ inputs
+    def on_camera(self, frame: CameraPoses) -> None:
+        if not self.enabled:
+            return
+        for rob in frame.robots:
+            if rob.id == self.robot_id:
+                break
+        else:
+            return
+        tc = frame.t_capture if frame.t_capture > 0 else frame.t
+        if self._cam and tc <= self._cam[-1][0]:
+            return  # duplicate or out of order: the history stays monotonic
+        phi = rob.phi
+        if self._cam:
+            prev = self._cam[-1][3]
+            phi = prev + math.remainder(phi - prev, 2.0 * math.pi)
+        self._cam.append((tc, rob.x, rob.y, phi))
+
+    def update(self, t: float, theta_r: float, theta_l: float) -> None:
+        """Encoder angles of step k (from the counts); call before `record_torque(k)`."""
+        if not self.enabled:
+            return
+        if self._enc and t <= self._enc[-1][0]:
+            return
+        self._enc.append([t, theta_r, theta_l, 0.0, 0.0])
+        horizon = t - HISTORY
+        for q in (self._enc, self._cam):
+            while len(q) > 2 and q[1][0] < horizon:
+                q.popleft()
+        while self._evals and self._evals[0].t < horizon:
+            self._evals.popleft()
+        for tc, *_ in list(self._cam):
+            if self._evaluated_until < tc <= t:
+                self._evaluated_until = tc
+                ev = self._evaluate(tc)
+                if ev is not None:
+                    self._evals.append(ev)
+                    self.last_eval = ev
+                    self._learn()
+
+    def record_torque(self, t: float, tau_r: float, tau_l: float) -> None:
+        """The torques applied from step time t until the next step."""
+        if self.enabled and self._enc and self._enc[-1][0] == t:
+            self._enc[-1][3], self._enc[-1][4] = tau_r, tau_l
+
+    # ------------------------------------------------------------------ slip
+    def _evaluate(self, t_end: float) -> SlipEval | None:
+        enc_t0 = self._enc[0][0]
+        frames = [f for f in self._cam if t_end - self.camera_window - 1e-9 <= f[0] <= t_end and f[0] >= enc_t0]
+        if len(frames) < MIN_FRAMES or frames[-1][0] - frames[0][0] < 0.5 * self.camera_window:
+            return None
+        cam = np.asarray(frames)
+        ts = cam[:, 0]
+        u = ts - ts.mean()
+        S = float(u @ u)
+        if S <= 0:
+            return None
+
+        def slope(q: np.ndarray) -> float:
+            return float(u @ (q - q.mean())) / S
+
+        vx, vy, w = slope(cam[:, 1]), slope(cam[:, 2]), slope(cam[:, 3])
+        ph = float(cam[:, 3].mean())
+        c, s = math.cos(ph), math.sin(ph)
+        v, v_lat = c * vx + s * vy, -s * vx + c * vy
+        enc = np.asarray(self._enc)
+        rate_r = slope(np.interp(ts, enc[:, 0], enc[:, 1]))
+        rate_l = slope(np.interp(ts, enc[:, 0], enc[:, 2]))
+        surf_r, surf_l = self.r * rate_r, self.r * rate_l
+        ground_r, ground_l = v + self.b * w, v - self.b * w
+        return SlipEval(
+            t=float(ts.mean()), slip_r=surf_r - ground_r, slip_l=surf_l - ground_l, v=v, v_lat=v_lat, omega=w,
+            sigma=self.noise_xy / math.sqrt(S),
+            moving_r=max(abs(surf_r), abs(ground_r)) > V_MIN, moving_l=max(abs(surf_l), abs(ground_l)) > V_MIN)
+
+    def _threshold(self, ev: SlipEval) -> float:
+        return max(self.threshold, NOISE_SIGMAS * ev.sigma)
+
+    def mean_force(self, t0: float, t1: float, wheel: int) -> tuple[float, float] | None:
+        """Mean longitudinal ground force on a wheel (0 right, 1 left) over [t0, t1] [N],
+        and the rms residual of the fit in counts (about 0.3 when the force was constant)."""
+        rows = [e for e in self._enc if t0 - 1e-9 <= e[0] <= t1 + 1e-9]
+        if len(rows) < 6:
+            return None
+        a = np.asarray(rows)
+        ts, theta, tau = a[:, 0], a[:, 1 + wheel], a[:, 3 + wheel]
+        if theta[0] == theta[-1] == theta.min() == theta.max():
+            return None  # not a count: a locked wheel or a dead encoder, nothing to learn
+        h = np.diff(ts)
+        # Omega, G: first and second integral of tau / I_wy from the window start (ZOH torque)
+        acc = tau[:-1] / self.I_wy
+        omega = np.concatenate([[0.0], np.cumsum(acc * h)])
+        G = np.concatenate([[0.0], np.cumsum(omega[:-1] * h + 0.5 * acc * h * h)])
+        psi = theta - G
+        u = ts - ts.mean()
+        coef = np.polyfit(u, psi, 2)
+        resid = psi - np.polyval(coef, u)
+        rms = float(np.sqrt(np.mean(resid * resid))) / self.rad_per_count
+        return float(-2.0 * coef[0] * self.I_wy / self.r), rms
+
+    def _learn(self) -> None:
+        last = self._evals[-1]
+        m = self.edge_margin
+        t1 = last.t - m
+        t0 = t1 - self.force_window
+        window = [e for e in self._evals if e.t >= t0 - m - 1e-9]
+        if len(window) < 3 or window[-1].t - window[0].t < 0.5 * (self.force_window + 2 * m):
+            self.sliding = (False, False)
+            return
+        flags = []
+        for wheel in (0, 1):
+            slips = [e.slip_r if wheel == 0 else e.slip_l for e in window]
+            moving = all(e.moving_r if wheel == 0 else e.moving_l for e in window)
+            thr = [self._threshold(e) for e in window]
+            sgn = 1.0 if slips[-1] > 0 else -1.0
+            sliding = moving and all(sl * sgn > th for sl, th in zip(slips, thr))
+            rolling = moving and all(abs(sl) < 0.5 * th for sl, th in zip(slips, thr))
+            flags.append(sliding)
+            if not (sliding or rolling):
+                continue
+            fit = self.mean_force(t0, t1, wheel)
+            if fit is None:
+                continue
+            F, rms = fit
+            if sliding:
+                if rms > RESIDUAL_MAX:
+                    continue  # the force changed inside the window: part of it was not sliding
+                long = float(np.mean([abs(s) for s in slips]))
+                lat = float(np.mean([e.v_lat for e in window]))
+                lat2 = max(0.0, lat * lat - float(np.mean([e.sigma for e in window])) ** 2)
+                if lat2 > long * long:
+                    continue  # mostly lateral: the longitudinal force says little
+                sample = sgn * F / self.N * math.sqrt(1.0 + lat2 / (long * long))
+                self.last_sample = sample
+                if not MU_MIN < sample < MU_MAX_FACTOR * self.mu_nominal:
+                    continue
+                if sample < KAPPA * self.mean and self._slide_duration(wheel, sgn) < 2.0 * self.camera_window:
+                    continue
+                self._move(sample)
+                self.samples += 1
+            else:
+                bound = abs(F) / self.N
+                if self.mean * (1.0 + RAISE_MARGIN) < bound < MU_MAX_FACTOR * self.mu_nominal:
+                    self.mean += self.gain * UP_FRACTION * (bound - self.mean)
+        self.sliding = (flags[0], flags[1])
+
+    def _slide_duration(self, wheel: int, sgn: float) -> float:
+        start = end = self._evals[-1].t
+        for e in reversed(self._evals):
+            sl = e.slip_r if wheel == 0 else e.slip_l
+            if sl * sgn > self._threshold(e) and (e.moving_r if wheel == 0 else e.moving_l):
+                start = e.t
+            else:
+                break
+        return end - start
+
+    def _move(self, sample: float) -> None:
+        """Scalar Kalman update of mu_hat with a sliding sample."""
+        innov = sample - self.mean
+        if innov * innov > SURPRISE_SIGMAS ** 2 * (self.P + self.R):
+            self.P = max(self.P, innov * innov)  # the floor changed: forget what we had
+        Pm = self.P + self.Q
+        K = 1.0 if math.isinf(Pm) else Pm / (Pm + self.R)
+        self.mean += K * innov
+        self.learned = True
+        self.P = self.R if math.isinf(Pm) else (1.0 - K) * Pm
+        self.mean = min(max(self.mean, MU_MIN), MU_MAX_FACTOR * self.mu_nominal)

@@ -1,0 +1,210 @@
+"""The reference each robot tracks: a virtual unicycle, or its neighbour's pose moved by
+the platoon spacing.
+
+* `VelocityProfile`: the scenario's piecewise-linear v(t), omega(t) (held at the end
+  values outside the breakpoints). Distance and heading are integrated exactly (the
+  integral of a piecewise-linear function); x, y by exact arcs over substeps of at most
+  `MAX_SUBSTEP` seconds.
+* `VirtualReference`: that profile integrated from a start pose.
+* `ReferenceGenerator`: what one robot tracks at each step. Until
+  `robots.coordination_start` its own virtual reference (from its own start pose); after
+  it, in a ring, robot i >= 2 tracks its predecessor's pose moved delta back along the
+  predecessor's heading, and the leader tracks the tail's pose moved (N-1) delta AHEAD
+  along the tail's heading; in a chain the leader keeps its virtual reference. phi_ref is
+  the neighbour's heading. The feed-forward v_r, omega_r is always the profile's at t.
+
+The neighbour's pose is the one of step k-1 (one-step communication delay). By default it
+is first predicted one control period forward with the neighbour's own reported v and
+omega (an exact arc), so that the delay does not leave a standing error of v * dt that
+the k_x feedback would turn into a platoon-wide slow-down (v_r / (1 + k_x dt), 4 % with
+the default gains). `predict_neighbour=False` uses the step k-1 pose as it is (the paper).
+
+If the neighbour's pose is missing (lost, or a comm_loss fault), the last pose received is
+propagated forward with the feed-forward motion (the profile's v, omega from the time of
+that pose), exactly as the virtual reference would have moved. If no pose was ever
+received, the robot keeps tracking its own virtual reference.
+"""
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+from protocol.messages import Pose
+from protocol.scenario import Scenario
+from robot_agent.odometry import arc_step
+
+MAX_SUBSTEP = 0.002  # s, substep of the exact-arc integration of the reference
+
+
+class PiecewiseLinear:
+    """y(t) by linear interpolation of breakpoints, constant beyond the ends; exact integral."""
+
+    def __init__(self, t: list[float], y: list[float]):
+        if len(t) != len(y) or len(t) < 1:
+            raise ValueError("breakpoints need matching, non-empty t and y")
+        self.t = [float(v) for v in t]
+        self.y = [float(v) for v in y]
+        self._cum = [0.0]
+        for i in range(len(self.t) - 1):
+            self._cum.append(self._cum[-1] + 0.5 * (self.y[i] + self.y[i + 1]) * (self.t[i + 1] - self.t[i]))
+
+    def __call__(self, t: float) -> float:
+        ts, ys = self.t, self.y
+        if t <= ts[0]:
+            return ys[0]
+        if t >= ts[-1]:
+            return ys[-1]
+        i = bisect.bisect_right(ts, t) - 1
+        return ys[i] + (ys[i + 1] - ys[i]) * (t - ts[i]) / (ts[i + 1] - ts[i])
+
+    def antiderivative(self, t: float) -> float:
+        """Integral of y from t[0] to t (negative before t[0])."""
+        ts, ys = self.t, self.y
+        if t <= ts[0]:
+            return ys[0] * (t - ts[0])
+        if t >= ts[-1]:
+            return self._cum[-1] + ys[-1] * (t - ts[-1])
+        i = bisect.bisect_right(ts, t) - 1
+        h = t - ts[i]
+        slope = (ys[i + 1] - ys[i]) / (ts[i + 1] - ts[i])
+        return self._cum[i] + ys[i] * h + 0.5 * slope * h * h
+
+    def integral(self, a: float, b: float) -> float:
+        return self.antiderivative(b) - self.antiderivative(a)
+
+
+class VelocityProfile:
+    """The scenario's velocity profile: v(t), omega(t) and the motion they produce."""
+
+    def __init__(self, t: list[float], v: list[float], omega: list[float] | None = None):
+        self.v = PiecewiseLinear(t, v)
+        self.omega = PiecewiseLinear(t, omega if omega else [0.0] * len(t))
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> "VelocityProfile":
+        p = scenario.profile
+        return cls(p.t, p.v, p.omega or None)
+
+    def at(self, t: float) -> tuple[float, float]:
+        """Feed-forward (v_r, omega_r) at t."""
+        return self.v(t), self.omega(t)
+
+    def advance(self, pose: tuple[float, float, float], t0: float, t1: float) -> tuple[float, float, float]:
+        """The pose a unicycle driven by the profile reaches at t1 from `pose` at t0 (t1 >= t0)."""
+        x, y, phi = pose
+        if t1 <= t0:
+            return x, y, phi
+        n = max(1, math.ceil((t1 - t0) / MAX_SUBSTEP - 1e-9))
+        h = (t1 - t0) / n
+        for i in range(n):
+            a, b = t0 + i * h, t0 + (i + 1) * h
+            x, y, phi = arc_step(x, y, phi, self.v.integral(a, b), self.omega.integral(a, b))
+        return x, y, phi
+
+
+class VirtualReference:
+    """The profile integrated from a start pose at t = 0; queried with non-decreasing t
+    it advances incrementally (an earlier t restarts from the start pose)."""
+
+    def __init__(self, profile: VelocityProfile, start: tuple[float, float, float], t0: float = 0.0):
+        self.profile = profile
+        self.start = tuple(float(v) for v in start)
+        self.t0 = t0
+        self._t, self._pose = t0, self.start
+
+    def pose_at(self, t: float) -> tuple[float, float, float]:
+        if t < self._t:
+            self._t, self._pose = self.t0, self.start
+        if t > self._t:
+            self._pose = self.profile.advance(self._pose, self._t, t)
+            self._t = t
+        return self._pose
+
+
+def neighbour_of(topology: str, count: int, robot_id: int) -> int | None:
+    """Whose pose robot `robot_id` listens to: ring i-1 (leader: the tail N), chain i-1
+    (leader: nobody), a single robot: nobody."""
+    if not 1 <= robot_id <= count:
+        raise ValueError(f"robot id {robot_id} is not in 1..{count}")
+    if robot_id >= 2:
+        return robot_id - 1
+    if topology == "ring" and count >= 2:
+        return count
+    return None
+
+
+def along_heading(pose: tuple[float, float, float], dist: float) -> tuple[float, float, float]:
+    """The pose moved `dist` along its own heading (negative: backwards)."""
+    x, y, phi = pose
+    return x + dist * math.cos(phi), y + dist * math.sin(phi), phi
+
+
+@dataclass(frozen=True)
+class Reference:
+    x: float
+    y: float
+    phi: float
+    v: float  # feed-forward v_r
+    omega: float  # feed-forward omega_r
+    source: str  # "virtual", "neighbour", "extrapolated" (neighbour pose missing)
+
+
+class ReferenceGenerator:
+    """What robot `robot_id` tracks at each step (see the module docstring)."""
+
+    def __init__(self, scenario: Scenario, robot_id: int,
+                 start: tuple[float, float, float] | None = None, predict_neighbour: bool = True):
+        rb = scenario.robots
+        self.robot_id = robot_id
+        self.count = rb.count
+        self.topology = rb.topology
+        self.spacing = rb.spacing
+        self.coordination_start = rb.coordination_start
+        self.dt = scenario.sim.control_period
+        self.predict_neighbour = predict_neighbour
+        self.profile = VelocityProfile.from_scenario(scenario)
+        start = start if start is not None else rb.start_poses()[robot_id - 1]
+        self.virtual = VirtualReference(self.profile, start)
+        self.neighbour_id = neighbour_of(rb.topology, rb.count, robot_id)
+        if self.neighbour_id is None:
+            self.offset = 0.0
+        elif self.topology == "ring" and robot_id == 1:
+            self.offset = (self.count - 1) * self.spacing  # the tail moved (N-1) delta ahead
+        else:
+            self.offset = -self.spacing
+        self.last_neighbour: Pose | None = None
+        self._extrap: tuple[float, tuple[float, float, float]] | None = None  # (t, pose) of the propagation
+
+    def neighbour_pose(self, neighbour: Pose | None) -> None:
+        """Record a fresh neighbour pose (None: it is missing this step)."""
+        if neighbour is not None:
+            self.last_neighbour = neighbour
+            self._extrap = None
+
+    def _neighbour_at(self, t: float, fresh: bool) -> tuple[float, float, float]:
+        nb = self.last_neighbour
+        assert nb is not None
+        target = t if self.predict_neighbour else t - self.dt
+        if fresh:
+            if self.predict_neighbour and t > nb.t:
+                h = t - nb.t
+                return arc_step(nb.x, nb.y, nb.phi, nb.v * h, nb.omega * h)
+            return nb.x, nb.y, nb.phi
+        # missing: propagate the last pose with the profile's motion, incrementally
+        if self._extrap is None or target < self._extrap[0]:
+            self._extrap = (nb.t, (nb.x, nb.y, nb.phi))
+        t0, pose = self._extrap
+        if target > t0:
+            pose = self.profile.advance(pose, t0, target)
+            self._extrap = (target, pose)
+        return pose
+
+    def at(self, t: float, fresh: bool) -> Reference:
+        """Reference at time t; `fresh` says whether this step's neighbour pose arrived."""
+        v_r, w_r = self.profile.at(t)
+        vx, vy, vphi = self.virtual.pose_at(t)
+        if self.neighbour_id is None or t < self.coordination_start or self.last_neighbour is None:
+            return Reference(vx, vy, vphi, v_r, w_r, "virtual")
+        x, y, phi = along_heading(self._neighbour_at(t, fresh), self.offset)
+        return Reference(x, y, phi, v_r, w_r, "neighbour" if fresh else "extrapolated")
