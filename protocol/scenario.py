@@ -115,6 +115,7 @@ class Control(_Section):
     kp_w: float = 0.4  # Eq. 8, angular [N m s]
     ki_w: float = 1.0  # Eq. 8, angular [N m]
     velocity_window: int = 4  # control steps over which encoder velocities are averaged
+    neighbour_prediction: bool = True  # move the neighbour's step k-1 pose one period forward (False: the paper's raw pose)
     open_loop_torque: float = 0.13  # open_loop mode: torque on both wheels [N m]
     open_loop_duration: float = 0.5  # open_loop mode: how long the torque is applied [s]
 

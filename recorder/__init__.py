@@ -7,6 +7,8 @@
 - `recorder.reader`: reading a recording, complete or cut short by a kill.
 - `recorder.info`: `platoon info FILE`.
 - `recorder.replay`: `platoon replay FILE`, republishing a recording on zenoh.
+- `recorder.summary`: the paper's results table, fed live by the coordinator or from a file.
+- `recorder.report`, `recorder.plots`: `platoon report` / `platoon compare` and the Fig. 5-style PNGs.
 
 See docs/recording.md.
 """

@@ -45,7 +45,7 @@ class RobotCore:
     """
 
     def __init__(self, scenario: Scenario, robot_id: int, *,
-                 initial_pose: tuple[float, float, float] | None = None, predict_neighbour: bool = True):
+                 initial_pose: tuple[float, float, float] | None = None, predict_neighbour: bool | None = None):
         if not 1 <= robot_id <= scenario.robots.count:
             raise ValueError(f"robot id {robot_id} is not in 1..{scenario.robots.count}")
         self.scenario = sc = scenario
@@ -56,6 +56,8 @@ class RobotCore:
         self.encoder = Encoder(p.encoder_cpr)
         self.odometry = Odometry(p.r, p.b, self.encoder.rad_per_count,
                                  initial_pose if initial_pose is not None else start, sc.control.velocity_window)
+        if predict_neighbour is None:
+            predict_neighbour = sc.control.neighbour_prediction
         self.reference = ReferenceGenerator(sc, robot_id, start=start, predict_neighbour=predict_neighbour)
         c = sc.control
         self.outer = OuterLoop(c.k_x, c.k_y, c.k_phi)

@@ -94,8 +94,8 @@ class WorldProcess:
 
     def fail(self, rid: int, why: str) -> None:
         with self.cond:
-            if not self.active[rid - 1]:
-                return
+            if not self.active[rid - 1] or self.step >= self.sc.sim.steps or self.stop:
+                return  # already failed, or the run is over and robots are leaving
             self.active[rid - 1] = False
             self.tau[rid - 1] = 0.0
             self.failed[rid] = why

@@ -1,0 +1,357 @@
+"""The report's figures (matplotlib, Agg backend, one PNG per figure).
+
+`write_plots(data, out)` writes, from a `recorder.report.RunData`:
+
+- `fig5a_position.png`   encoder x against camera x (truth dashed) per robot, and the
+                         distance between encoder and camera position over time (Fig. 5(a))
+- `fig5b_x_positions.png` x of every robot over time: encoder line, camera markers (Fig. 5(b))
+- `fig5c_y_positions.png` y likewise (Fig. 5(c))
+- `xy_paths.png`          the paths in the plane: encoder, camera, truth
+- `spacing_errors.png`    each follower's spacing error, coordination start marked
+- `torques.png`           applied wheel torques per robot against +-tau_limit, slip shaded
+- `slip_speed.png`        slip speed of each wheel over time
+- `mu_estimate.png`       the online friction estimate against mu_nominal and the true mu
+                          under the wheels (only when the estimate moved off the nominal)
+
+Figures are built with `matplotlib.figure.Figure` directly (no pyplot state), so this is
+safe to call from any thread and never opens a window.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from recorder.report import RobotSeries, RunData
+
+MAX_POINTS = 4000  # per line; longer series are decimated by a stride
+MAX_PANELS = 8  # robots shown in per-robot subplots
+DPI = 110
+
+
+def _figure(width: float, height: float):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _colour(i: int) -> str:
+    palette = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+               "#bcbd22", "#17becf"]
+    return palette[i % len(palette)]
+
+
+def _dec(n: int, max_points: int = MAX_POINTS) -> slice:
+    return slice(None, None, max(1, int(np.ceil(n / max_points))))
+
+
+def _marks(n: int, per_line: int = 60) -> int:
+    """markevery giving about `per_line` markers on a line of n points."""
+    return max(1, n // per_line)
+
+
+def _style_legend(ax, data: "RunData", styles: list[str], extra: list | None = None, **kw) -> None:
+    """One legend entry per robot colour plus one per line style (encoder / camera / truth)."""
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=_colour(i), linewidth=2.5, label=f"robot {rid}")
+               for i, rid in enumerate(data.robots)][:12]
+    looks = {"encoder": dict(color="0.2", linewidth=1.6),
+             "camera": dict(color="0.2", linestyle="none", marker="o", markersize=4, markerfacecolor="none"),
+             "truth": dict(color="0.2", linestyle="--", linewidth=0.9)}
+    handles += [Line2D([], [], label=name, **looks[name]) for name in styles]
+    handles += extra or []
+    if len(data.robots) > 4:  # many entries: beside the axes, not over the lines
+        kw.update(loc="upper left", bbox_to_anchor=(1.01, 1.0), ncol=1)
+    ax.legend(handles=handles, fontsize=8, ncol=kw.pop("ncol", 2), **kw)
+
+
+def _y_scale(data: "RunData", coord: str) -> tuple[float, str]:
+    """(factor, unit) for a position axis: mm when every value stays within 0.1 m."""
+    if coord != "y":
+        return 1.0, "m"
+    vals = [np.abs(a).max() for s in data.robots.values() for a in (s.enc_y, s.cam_y, s.y) if len(a)]
+    return (1000.0, "mm") if vals and max(vals) < 0.1 else (1.0, "m")
+
+
+def _coordination(ax, data: "RunData", label: bool = True) -> None:
+    t0 = data.summary.coordination_start
+    if data.summary.n > 1 and 0 < t0 <= data.summary.last_t:
+        ax.axvline(t0, color="0.4", linestyle=":", linewidth=1.2,
+                   label=f"coordination starts ({t0:g} s)" if label else None)
+
+
+def _subtitle(data: "RunData") -> str:
+    return f"{data.name} ({data.limiter_label})"
+
+
+def _save(fig, out: Path, name: str) -> Path:
+    path = out / name
+    fig.savefig(path)
+    return path
+
+
+def _panel_ids(data: "RunData") -> list[int]:
+    """Robots given a subplot: all of them, or the MAX_PANELS that slipped / saturated most."""
+    ids = list(data.robots)
+    if len(ids) <= MAX_PANELS:
+        return ids
+    res = data.summary.robots
+
+    def score(rid: int):
+        r = res.get(rid)
+        return (r.slip_time, r.saturated_fraction, r.max_slip_speed, -rid) if r else (0, 0, 0, -rid)
+
+    return sorted(sorted(ids, key=score, reverse=True)[:MAX_PANELS])
+
+
+def _panels_note(data: "RunData") -> str:
+    n = len(data.robots)
+    return f" - {MAX_PANELS} of {n} robots, those that slipped or saturated most" if n > MAX_PANELS else ""
+
+
+# ---------------------------------------------------------------------------- figures
+
+def fig5a_position(data: "RunData", out: Path) -> Path:
+    ids = list(data.robots)
+    per_robot = len(ids) <= 4
+    rows = (len(ids) if per_robot else 1) + 1
+    fig = _figure(8.5, 2.3 * rows + 0.6)
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    for i, rid in enumerate(ids):
+        s = data.robots[rid]
+        ax = axes[i] if per_robot else axes[0]
+        c = _colour(i)
+        d = _dec(len(s.enc_t))
+        ax.plot(s.enc_t[d], s.enc_x[d], color=c, linewidth=1.6, label="encoder")
+        if len(s.cam_t):
+            ax.plot(s.cam_t, s.cam_x, linestyle="none", marker="o", markersize=3.5, markerfacecolor="none",
+                    color=c, markevery=_marks(len(s.cam_t)), label="camera")
+        d = _dec(len(s.t))
+        ax.plot(s.t[d], s.x[d], color="k" if per_robot else c, linestyle="--", linewidth=0.9, alpha=0.7,
+                label="truth")
+        if per_robot:
+            ax.set_title(f"robot {rid}", fontsize=10, loc="left")
+            ax.set_ylabel("x [m]")
+            ax.legend(loc="upper left", fontsize=8)
+            ax.grid(alpha=0.3)
+    if not per_robot:
+        axes[0].set_ylabel("x [m]")
+        _style_legend(axes[0], data, ["encoder", "camera", "truth"], loc="upper left", ncol=3)
+        axes[0].grid(alpha=0.3)
+    ax = axes[-1]
+    for i, rid in enumerate(ids):
+        tc, err = data.robots[rid].encoder_vs_camera()
+        if len(err):
+            ax.plot(tc, 1000 * err, color=_colour(i), linewidth=1.4, label=f"robot {rid}")
+    ax.set_ylabel("|encoder - camera| [mm]")
+    ax.set_xlabel("time [s]")
+    ax.set_title("distance between encoder odometry and camera position", fontsize=10, loc="left")
+    ax.grid(alpha=0.3)
+    if ax.lines:
+        ax.legend(loc="upper left", fontsize=8, ncol=min(5, len(ids)))
+    fig.suptitle(f"Fig. 5(a): position from encoders and camera - {_subtitle(data)}")
+    return _save(fig, out, "fig5a_position.png")
+
+
+def _positions(data: "RunData", out: Path, coord: str, name: str, label: str) -> Path:
+    fig = _figure(8.5, 4.8)
+    ax = fig.subplots()
+    k, unit = _y_scale(data, coord)
+    for i, (rid, s) in enumerate(data.robots.items()):
+        c = _colour(i)
+        enc = s.enc_x if coord == "x" else s.enc_y
+        cam = s.cam_x if coord == "x" else s.cam_y
+        tru = s.x if coord == "x" else s.y
+        d = _dec(len(s.enc_t))
+        ax.plot(s.enc_t[d], k * enc[d], color=c, linewidth=1.6)
+        if len(s.cam_t):
+            ax.plot(s.cam_t, k * cam, linestyle="none", marker="o", markersize=3.5, markerfacecolor="none",
+                    color=c, markevery=_marks(len(s.cam_t), 40))
+        d = _dec(len(s.t))
+        ax.plot(s.t[d], k * tru[d], color=c, linestyle="--", linewidth=0.8, alpha=0.7)
+    _coordination(ax, data)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"{coord} [{unit}]")
+    ax.grid(alpha=0.3)
+    extra = [h for h in ax.get_lines() if not h.get_label().startswith("_")]
+    _style_legend(ax, data, ["encoder", "camera", "truth"], extra, loc="best")
+    ax.set_title(f"{label}: {coord} positions of the robots - {_subtitle(data)}", fontsize=10)
+    return _save(fig, out, name)
+
+
+def xy_paths(data: "RunData", out: Path) -> Path:
+    fig = _figure(8.5, 4.8)
+    ax = fig.subplots()
+    for i, (rid, s) in enumerate(data.robots.items()):
+        c = _colour(i)
+        d = _dec(len(s.enc_t))
+        ax.plot(s.enc_x[d], s.enc_y[d], color=c, linewidth=1.6)
+        d = _dec(len(s.t))
+        ax.plot(s.x[d], s.y[d], color=c, linestyle="--", linewidth=0.9, alpha=0.7)
+        if len(s.cam_t):
+            ax.plot(s.cam_x, s.cam_y, linestyle="none", marker="o", markersize=3, markerfacecolor="none",
+                    color=c, markevery=_marks(len(s.cam_t), 40))
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(alpha=0.3)
+    _style_legend(ax, data, ["encoder", "camera", "truth"], loc="best")
+    ax.set_title(f"paths in the plane (axes not to scale) - {_subtitle(data)}", fontsize=10)
+    return _save(fig, out, "xy_paths.png")
+
+
+def spacing_errors(data: "RunData", out: Path) -> Path | None:
+    followers = [(i, rid, s) for i, (rid, s) in enumerate(data.robots.items()) if len(s.spacing_t)]
+    if not followers:
+        return None
+    fig = _figure(8.5, 4.5)
+    ax = fig.subplots()
+    t0 = data.summary.coordination_start
+    for i, rid, s in followers:
+        d = _dec(len(s.spacing_t))
+        r = data.summary.robots[rid]
+        rms = f", RMS {1000 * r.spacing_rms:.1f} mm after {t0:g} s" if r.spacing_n else ""
+        ax.plot(s.spacing_t[d], 1000 * s.spacing_error[d], color=_colour(i), linewidth=1.4,
+                label=f"robot {rid} to robot {rid - 1}{rms}")
+    ax.axhline(0, color="k", linewidth=0.7)
+    if 0 < t0:
+        ax.axvspan(min(float(s.spacing_t[0]) for _, _, s in followers), t0, color="0.85", alpha=0.5,
+                   label="before coordination (own reference)")
+    _coordination(ax, data)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("spacing error [mm]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    ax.set_title(f"spacing error = gap along predecessor's heading - {data.summary.spacing:g} m - "
+                 f"{_subtitle(data)}", fontsize=10)
+    return _save(fig, out, "spacing_errors.png")
+
+
+def _shade_slip(ax, s: "RobotSeries") -> None:
+    if not len(s.t) or not s.slipping.any():
+        return
+    ax.fill_between(s.t, 0, 1, where=s.slipping.any(axis=1), transform=ax.get_xaxis_transform(),
+                    color="#d62728", alpha=0.12, linewidth=0, step="post", label="a wheel slipping")
+
+
+def _figure_legend(fig, axes) -> None:
+    """One legend under the subplots with every label any of them uses, once."""
+    seen: dict[str, object] = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(lab, h)
+    if seen:
+        fig.legend(list(seen.values()), list(seen), fontsize=8, ncol=3, loc="outside lower center")
+
+
+def torques(data: "RunData", out: Path) -> Path:
+    ids = _panel_ids(data)
+    fig = _figure(8.5, 2.2 * len(ids) + 0.7)
+    axes = fig.subplots(len(ids), 1, sharex=True, sharey=True, squeeze=False)[:, 0]
+    limiter_on = (not data.scenario_stored) or data.scenario.limiter.enabled
+    for k, (ax, rid) in enumerate(zip(axes, ids)):
+        s = data.robots[rid]
+        d = _dec(len(s.t))
+        ax.plot(s.t[d], s.tau[d, 0], color="#1f77b4", linewidth=2.0, label="right wheel, applied")
+        ax.plot(s.t[d], s.tau[d, 1], color="#ff7f0e", linewidth=1.0, label="left wheel, applied")
+        if len(s.status_t):
+            d2 = _dec(len(s.status_t))
+            ax.plot(s.status_t[d2], s.tau_raw[d2, 0], color="#1f77b4", linewidth=0.7, alpha=0.45,
+                    linestyle="-.", label="right, before the limiter")
+            ax.plot(s.status_t[d2], s.tau_raw[d2, 1], color="#ff7f0e", linewidth=0.7, alpha=0.45,
+                    linestyle="-.", label="left, before the limiter")
+            lim_label = "+-tau_limit" if limiter_on else "+-tau_limit (limiter off: not applied)"
+            ax.plot(s.status_t[d2], s.tau_limit[d2], color="k", linestyle="--", linewidth=1.0,
+                    label=lim_label)
+            ax.plot(s.status_t[d2], -s.tau_limit[d2], color="k", linestyle="--", linewidth=1.0)
+        _shade_slip(ax, s)
+        ax.axhline(0, color="0.6", linewidth=0.5)
+        ax.set_ylabel("torque [N m]")
+        ax.set_title(f"robot {rid}", fontsize=10, loc="left")
+        ax.grid(alpha=0.3)
+    _figure_legend(fig, axes)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"wheel torques against the slip limit - {_subtitle(data)}{_panels_note(data)}")
+    return _save(fig, out, "torques.png")
+
+
+def slip_speed(data: "RunData", out: Path) -> Path:
+    ids = _panel_ids(data)
+    fig = _figure(8.5, 1.9 * len(ids) + 0.7)
+    axes = fig.subplots(len(ids), 1, sharex=True, sharey=True, squeeze=False)[:, 0]
+    for k, (ax, rid) in enumerate(zip(axes, ids)):
+        s = data.robots[rid]
+        d = _dec(len(s.t))
+        ax.plot(s.t[d], s.slip_speed[d, 0], color="#1f77b4", linewidth=2.0, label="right wheel")
+        ax.plot(s.t[d], s.slip_speed[d, 1], color="#ff7f0e", linewidth=1.0, label="left wheel")
+        _shade_slip(ax, s)
+        r = data.summary.robots.get(rid)
+        extra = f": slipping {r.slip_time:.2f} s, max {r.max_slip_speed:.3f} m/s" if r else ""
+        ax.set_title(f"robot {rid}{extra}", fontsize=10, loc="left")
+        ax.set_ylabel("slip speed [m/s]")
+        ax.grid(alpha=0.3)
+    top = max((float(np.nanmax(data.robots[rid].slip_speed)) for rid in ids if len(data.robots[rid].t)),
+              default=0.0)
+    axes[0].set_ylim(0, max(1.1 * top, 0.005))  # shared; numerical noise (1e-16 m/s) reads as zero
+    _figure_legend(fig, axes)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"wheel slip speed (contact velocity relative to the floor) - {_subtitle(data)}"
+                 f"{_panels_note(data)}")
+    return _save(fig, out, "slip_speed.png")
+
+
+def mu_moved(data: "RunData", tol: float = 1e-6) -> bool:
+    nominal = data.scenario.limiter.mu_nominal
+    return any(len(s.mu_estimate) and np.nanmax(np.abs(s.mu_estimate - nominal)) > tol
+               for s in data.robots.values())
+
+
+def mu_estimate(data: "RunData", out: Path) -> Path | None:
+    if not mu_moved(data):
+        return None
+    fig = _figure(8.5, 4.5)
+    ax = fig.subplots()
+    for i, (rid, s) in enumerate(data.robots.items()):
+        c = _colour(i)
+        if len(s.status_t):
+            d = _dec(len(s.status_t))
+            ax.plot(s.status_t[d], s.mu_estimate[d], color=c, linewidth=1.6, label=f"robot {rid} estimate")
+        if len(s.t) and np.nanmax(s.mu_true) > 0:
+            d = _dec(len(s.t))
+            true = np.min(s.mu_true[d], axis=1)
+            true = np.where(true > 0, true, np.nan)  # 0 = not computed yet (before the first step)
+            ax.plot(s.t[d], true, color=c, linewidth=0.8, linestyle=":",
+                    label=f"robot {rid} true mu (lower wheel)")
+    nominal = data.scenario.limiter.mu_nominal
+    ax.axhline(nominal, color="k", linestyle="--", linewidth=1.0, label=f"mu_nominal = {nominal:g}")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("friction coefficient mu [-]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2, loc="best")
+    ax.set_title(f"online friction estimate - {_subtitle(data)}", fontsize=10)
+    return _save(fig, out, "mu_estimate.png")
+
+
+def write_plots(data: "RunData", out: str | Path) -> list[Path]:
+    """Write every figure into `out` (created); returns the paths written, in order."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [
+        fig5a_position(data, out),
+        _positions(data, out, "x", "fig5b_x_positions.png", "Fig. 5(b)"),
+        _positions(data, out, "y", "fig5c_y_positions.png", "Fig. 5(c)"),
+        xy_paths(data, out),
+        spacing_errors(data, out),
+        torques(data, out),
+        slip_speed(data, out),
+        mu_estimate(data, out),
+    ]
+    return [p for p in written if p is not None]

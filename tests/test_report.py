@@ -1,0 +1,224 @@
+"""`platoon report` and `platoon compare` on small synthetic recordings with known values."""
+from __future__ import annotations
+
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coordinator.cli import main
+from protocol import codec
+from protocol.messages import CameraPoses, CameraRobot, Event, Pose, RobotTruth, Status, Truth, WheelTruth
+from protocol.scenario import from_dict, to_json
+from recorder import report
+from recorder.mcap_writer import RecordingWriter, message_schema, schema_name
+
+NS = "lab"  # not the default namespace: the report must find it from the topics
+DT = 0.01
+STEPS = 100  # truth at steps 0..100, t = 0 .. 1 s
+SPACING = 0.5
+COORD = 0.2
+LIMIT = 0.092
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def scenario(name: str):
+    return from_dict({
+        "name": name,
+        "sim": {"duration": STEPS * DT, "control_period": DT},
+        "robots": {"count": 2, "spacing": SPACING, "start": [[SPACING, 0.0, 0.0], [0.0, 0.0, 0.0]],
+                   "topology": "chain", "coordination_start": COORD},
+        "limiter": {"enabled": True, "mu_nominal": 0.24},
+    })
+
+
+def truth_x(rid: int, k: int) -> float:
+    """Robot 1 moves at 1 m/s from x = 0.5; robot 2 at 0.9 m/s from 0: its gap grows 1 mm a step."""
+    return SPACING + 0.01 * k if rid == 1 else 0.009 * k
+
+
+def write(w: RecordingWriter, topic: str, msg) -> None:
+    w.write(topic, int(round(msg.t * 1e9)), 0, codec.encode(msg), schema_name(type(msg)), message_schema(type(msg)))
+
+
+def make_recording(path: Path, drift: float = 0.05, slip_steps: int = 10, with_scenario: bool = True,
+                   name: str = "synthetic", chunk_size: int = 1 << 20) -> Path:
+    """Two robots over STEPS steps; robot 2's encoder drifts linearly to `drift` m ahead of the
+    camera by the end, and its wheels slip in `slip_steps` steps from step 40."""
+    w = RecordingWriter(path, flush_interval=0, chunk_size=chunk_size)
+    if with_scenario:
+        w.add_metadata("scenario", {"json": to_json(scenario(name)).decode()})
+    w.add_metadata("recording", {"namespace": NS})
+    write(w, f"{NS}/events", Event(t=0.0, source="world", level="info", kind="run_started", message="go"))
+    for k in range(STEPS + 1):
+        t = k * DT
+        slipping = 40 <= k < 40 + slip_steps
+        robots = []
+        for rid in (1, 2):
+            raw = 0.1 if k < 20 else 0.02
+            tau = min(raw, LIMIT)
+            slip = rid == 2 and slipping
+            wheels = [WheelTruth(side=side, angle=0.0, rate=0.0, torque=tau, force_long=0.0, force_lat=0.0,
+                                 normal=3.0, slip_speed=0.2 if slip else 0.0, slipping=slip, mu=0.24)
+                      for side in ("right", "left")]
+            robots.append(RobotTruth(id=rid, x=truth_x(rid, k), y=0.0, phi=0.0, v=1.0, omega=0.0, wheels=wheels))
+        write(w, f"{NS}/world/truth", Truth(step=k, t=t, robots=robots))
+        if k % 4 == 0:  # camera at 25 Hz, exact
+            write(w, f"{NS}/camera/poses", CameraPoses(
+                t=t, t_capture=t, frame=k // 4,
+                robots=[CameraRobot(id=rid, x=truth_x(rid, k), y=0.0, phi=0.0) for rid in (1, 2)]))
+        for rid in (1, 2):
+            x = truth_x(rid, k) + (drift * k / STEPS if rid == 2 else 0.0)
+            write(w, f"{NS}/robot/{rid}/pose", Pose(step=k, t=t, x=x, y=0.0, phi=0.0, v=1.0, omega=0.0))
+            raw = 0.1 if k < 20 else 0.02
+            mu = 0.2 if (rid == 2 and k >= 50) else 0.24
+            write(w, f"{NS}/robot/{rid}/status", Status(
+                step=k, t=t, tau_r_raw=raw, tau_l_raw=raw, tau_limit=LIMIT, saturated_r=raw > LIMIT,
+                saturated_l=raw > LIMIT, encoder_r=k, encoder_l=k, x_e=0.0, y_e=0.0, phi_e=0.0, mu_estimate=mu))
+    w.close()
+    return path
+
+
+@pytest.fixture
+def rec(tmp_path) -> Path:
+    return make_recording(tmp_path / "run.mcap")
+
+
+def expected_spacing_rms() -> float:
+    errs = [0.001 * k for k in range(STEPS + 1) if k * DT >= COORD]
+    return math.sqrt(sum(e * e for e in errs) / len(errs))
+
+
+# ---------------------------------------------------------------------------- load_run
+
+def test_load_run_series_and_summary(rec):
+    data = report.load_run(rec)
+    assert data.namespace == NS and data.scenario_stored and data.scenario.name == "synthetic"
+    s1, s2 = data.robots[1], data.robots[2]
+    assert len(s2.t) == STEPS + 1 and len(s2.enc_t) == STEPS + 1 and len(s2.cam_t) == STEPS // 4 + 1
+    assert s2.tau.shape == (STEPS + 1, 2) and s2.slipping.shape == (STEPS + 1, 2)
+    assert s2.slipping[:, 0].sum() == 10 and not s1.slipping.any()
+    assert np.allclose(s2.tau[:20], LIMIT) and np.allclose(s2.tau_raw[:20], 0.1)
+    assert np.allclose(s2.tau_limit, LIMIT)
+    assert s2.mu_estimate[-1] == pytest.approx(0.2)
+    # spacing error: signed gap minus spacing, at every step; none for the leader
+    assert len(s1.spacing_t) == 0
+    assert np.allclose(s2.spacing_error, 0.001 * np.arange(STEPS + 1))
+    tc, err = s2.encoder_vs_camera()
+    assert err[-1] == pytest.approx(0.05) and err[0] == pytest.approx(0.0)
+
+    r1, r2 = data.summary.robots[1], data.summary.robots[2]
+    assert r2.encoder == pytest.approx((0.95, 0.0)) and r2.camera == pytest.approx((0.9, 0.0))
+    assert r1.encoder == pytest.approx((1.5, 0.0)) and r1.camera == pytest.approx((1.5, 0.0))
+    assert r2.encoder_vs_camera == pytest.approx(0.05)
+    assert r2.slip_time == pytest.approx(10 * DT) and r1.slip_time == 0
+    assert r2.max_slip_speed == pytest.approx(0.2)
+    assert r2.spacing_rms == pytest.approx(expected_spacing_rms())
+    assert r2.saturated_fraction == pytest.approx(20 / (STEPS + 1))
+    assert data.summary.last_t == pytest.approx(1.0)
+    assert data.summary.events == {"run_started": 1}
+
+
+def test_load_run_without_scenario_metadata(tmp_path):
+    data = report.load_run(make_recording(tmp_path / "bare.mcap", with_scenario=False))
+    assert not data.scenario_stored and data.summary.n == 2
+    assert data.summary.dt == pytest.approx(DT)
+    assert data.summary.robots[2].slip_time == pytest.approx(10 * DT)
+    assert any("no scenario" in n for n in data.notes)
+
+
+def test_load_run_on_a_cut_file(tmp_path):
+    full = make_recording(tmp_path / "full.mcap", chunk_size=4096)
+    cut = tmp_path / "cut.mcap"
+    raw = full.read_bytes()
+    cut.write_bytes(raw[: len(raw) // 2])
+    data = report.load_run(cut)
+    assert data.truncated and any("cut short" in n for n in data.notes)
+    assert 0 < len(data.robots[1].t) < STEPS + 1
+
+
+# ---------------------------------------------------------------------------- report
+
+def png_size(path: Path) -> tuple[int, int]:
+    head = path.read_bytes()[:24]
+    assert head[:8] == PNG_MAGIC, f"{path.name} is not a PNG"
+    return struct.unpack(">II", head[16:24])
+
+
+def test_report_prints_table_and_writes_plots(rec, tmp_path, capsys):
+    out = tmp_path / "plots"
+    assert main(["report", str(rec), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "synthetic: final positions at t = 1.00 s (limiter on)" in text
+    row2 = next(line for line in text.splitlines() if line.strip("│ ").startswith("2 "))
+    assert "0.950, 0.000" in row2 and "0.900, 0.000" in row2 and "0.050" in row2 and "0.10" in row2
+    row1 = next(line for line in text.splitlines() if line.strip("│ ").startswith("1 "))
+    assert row1.count("1.500, 0.000") == 2
+    assert "max 0.050 m at the end (robot 2)" in text
+    assert "slipping: 0.10 s in total" in text
+    assert f"spacing error RMS: max {expected_spacing_rms():.4f} m (robot 2)" in text
+    expected = ["fig5a_position.png", "fig5b_x_positions.png", "fig5c_y_positions.png", "xy_paths.png",
+                "spacing_errors.png", "torques.png", "slip_speed.png", "mu_estimate.png"]
+    for name in expected:
+        path = out / name
+        assert path.is_file(), name
+        assert str(path) in text
+        w, h = png_size(path)
+        assert w >= 600 and h >= 300 and path.stat().st_size > 15_000, name
+    assert sorted(p.name for p in out.iterdir()) == sorted(expected)
+
+
+def test_report_default_out_dir_and_no_plots(rec, capsys):
+    assert main(["report", str(rec), "--no-plots"]) == 0
+    assert not (rec.parent / "run-report").exists()
+    assert "png" not in capsys.readouterr().out
+    assert main(["report", str(rec)]) == 0
+    assert (rec.parent / "run-report" / "torques.png").is_file()
+
+
+def test_mu_plot_only_when_the_estimate_moves(tmp_path):
+    from recorder import plots
+
+    data = report.load_run(make_recording(tmp_path / "r.mcap"))
+    data.robots[2].mu_estimate[:] = data.scenario.limiter.mu_nominal
+    assert not plots.mu_moved(data)
+    assert "mu_estimate.png" not in [p.name for p in plots.write_plots(data, tmp_path / "o")]
+
+
+def test_bad_files_exit_2_with_one_line(tmp_path, capsys):
+    text = tmp_path / "notes.mcap"
+    text.write_text("hello\n")
+    assert main(["report", str(text)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not an MCAP recording" in err and err.startswith("platoon report: error:")
+    assert main(["report", str(tmp_path / "missing.mcap")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    # an MCAP file without truth messages
+    w = RecordingWriter(tmp_path / "notruth.mcap", flush_interval=0)
+    write(w, f"{NS}/robot/1/pose", Pose(step=0, t=0.0, x=0.0, y=0.0, phi=0.0, v=0.0, omega=0.0))
+    w.close()
+    assert main(["report", str(tmp_path / "notruth.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "world/truth" in err
+    assert main(["compare", str(text), str(text)]) == 2
+    assert capsys.readouterr().err.startswith("platoon compare: error:")
+
+
+# ---------------------------------------------------------------------------- compare
+
+def test_compare_shows_the_difference(tmp_path, capsys):
+    a = make_recording(tmp_path / "a.mcap", drift=0.05, slip_steps=10, name="limited")
+    b = make_recording(tmp_path / "b.mcap", drift=0.10, slip_steps=20, name="unlimited")
+    assert main(["compare", str(a), str(b)]) == 0
+    text = capsys.readouterr().out
+    assert "A = limited" in text and "B = unlimited" in text
+    row2 = next(line for line in text.splitlines() if line.strip("│ ").startswith("2 "))
+    cells = [c.strip() for c in row2.strip("│").split("│")]
+    assert cells[:4] == ["2", "0.050", "0.100", "x2.00"]
+    assert cells[7:10] == ["0.10", "0.20", "+0.10"]
+    total = next(line for line in text.splitlines() if line.strip("│ ").startswith("all"))
+    assert "+0.10" in total and "x2.00" in total
+    assert "scenario differences: none" in text  # only the names differ
+    assert "slipping (all robots): A 0.10 s, B 0.20 s" in text
