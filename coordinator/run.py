@@ -57,6 +57,7 @@ class Coordinator:
         self.failures: list[str] = []
         self.started_at = time.monotonic()
         self.run_wall_s = 0.0
+        self.stopping = False
         k = node.keys
         self._queryable = node.session.declare_queryable(k.config, self.on_query)
         node.subscribe(k.clock, Clock, self.on_clock)
@@ -65,7 +66,7 @@ class Coordinator:
         node.subscribe(f"{k.ns}/robot/*/status", Status, self.on_status)
         node.subscribe(k.camera, CameraPoses, self.on_camera)
         node.subscribe(k.events, Event, self.on_event)
-        self._alive_sub = node.session.liveliness().declare_subscriber(k.alive_all, self.on_alive, history=True)
+        self._alive_sub = node.session.liveliness().declare_subscriber(k.ready_all, self.on_alive, history=True)
         self.pub_control = node.publisher(k.control)
 
     # ------------------------------------------------------------------ bus handlers
@@ -73,7 +74,7 @@ class Coordinator:
         query.reply(self.node.keys.config, self.config_json)
 
     def on_alive(self, sample: zenoh.Sample) -> None:
-        name = str(sample.key_expr)[len(self.node.keys.ns) + len("/alive/"):]
+        name = str(sample.key_expr)[len(self.node.keys.ns) + len("/ready/"):]
         with self.lock:
             if sample.kind == zenoh.SampleKind.DELETE:
                 self.alive.discard(name)
@@ -105,6 +106,8 @@ class Coordinator:
             self.summary.on_camera(msg)
 
     def on_event(self, msg: Event, key: str) -> None:
+        if msg.kind == "robot_failed" and self.stopping:
+            return  # robots leaving after our stop are not failures
         with self.lock:
             self.summary.on_event(msg.kind, msg.robot)
         if msg.kind == "rejected_message":
@@ -121,15 +124,16 @@ class Coordinator:
                                f"t={msg.t:.2f}s{where} [{msg.source}] {msg.message}")
 
     # ------------------------------------------------------------------ phases
-    def expected(self, with_recorder: bool) -> list[str]:
-        names = ["world/0"] + [f"robot/{i}" for i in range(1, self.sc.robots.count + 1)]
-        return names + (["recorder/0"] if with_recorder else [])
+    def expected(self) -> list[str]:
+        return scenario_mod.expected_processes(self.sc)
 
     def missing(self, expected: list[str]) -> list[str]:
         with self.lock:
             return [n for n in expected if n not in self.alive]
 
     def control(self, command: str) -> None:
+        if command == "stop":
+            self.stopping = True
         self.pub_control.put(codec.encode(Control(command=command, t=self.t)))
 
     def close(self) -> None:
@@ -191,11 +195,13 @@ def run(args) -> int:
     overrides = list(args.overrides)
     if args.mode:
         overrides.append(f'sim.mode="{args.mode}"')
+    if args.no_record:
+        overrides.append("recorder.enabled=false")
     sc = load_scenario(args.scenario, overrides, args.seed)
     opts = BusOptions.from_args(args)
     if not args.attach and not opts.listen:
         opts.listen = [DEFAULT_ENDPOINT]
-    record = not args.no_record and sc.recorder.enabled
+    record = sc.recorder.enabled
     record_path = Path(args.record or f"runs/{sc.name}.mcap")
     stop = StopFlag()
     try:
@@ -215,7 +221,7 @@ def run(args) -> int:
             launcher.start("world")
             for rid in range(1, sc.robots.count + 1):
                 launcher.start("robot", rid)
-        expected = coord.expected(record)
+        expected = coord.expected()
         console.print(f"[bold]{sc.name}[/]: {sc.robots.count} robot(s), {sc.sim.duration:g} s, "
                       f"{sc.sim.mode}, seed {sc.sim.seed}, limiter "
                       f"{'on' if sc.limiter.enabled else 'off'}; namespace {opts.namespace}, "

@@ -134,11 +134,48 @@ class Node:
         self._lock = threading.Lock()
         self.sim_time = 0.0
         self.token = None
+        self.ready_token = None
 
     # ---------------------------------------------------------------- presence
     def announce(self) -> None:
         """Declare the liveliness token: from now on others see this process."""
         self.token = self.session.liveliness().declare_token(self.keys.alive(self.role, self.rid))
+
+    def ready(self, expected: list[str], timeout: float = 60.0, stop: "StopFlag | None" = None) -> list[str]:
+        """Declare NS/ready/{role}/{id} once the tokens of all `expected` peers are seen.
+
+        In peer mode a token only arrives over a direct link, after the subscribers its
+        owner declared before it, so seeing every peer's token means every message this
+        process publishes from now on reaches them. The coordinator starts the clock on
+        the ready tokens, so no first message is lost. Returns the peers still missing
+        (on timeout: declared ready anyway, the coordinator reports it).
+        """
+        seen: set[str] = set()
+        changed = threading.Event()
+        prefix = f"{self.keys.ns}/alive/"
+
+        def on_alive(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr)[len(prefix):]
+            if sample.kind == zenoh.SampleKind.DELETE:
+                seen.discard(name)
+            else:
+                seen.add(name)
+            changed.set()
+
+        sub = self.session.liveliness().declare_subscriber(self.keys.alive_all, on_alive, history=True)
+        me = f"{self.role}/{self.rid}"
+        want = [n for n in expected if n != me]
+        deadline = time.monotonic() + timeout
+        try:
+            while not (stop and stop) and time.monotonic() < deadline:
+                if all(n in seen for n in want):
+                    break
+                changed.wait(0.1)
+                changed.clear()
+        finally:
+            sub.undeclare()
+        self.ready_token = self.session.liveliness().declare_token(self.keys.ready(self.role, self.rid))
+        return [n for n in want if n not in seen]
 
     def publisher(self, key: str):
         pub = self.session.declare_publisher(key)
@@ -201,12 +238,14 @@ class Node:
             except Exception:
                 pass
         self._declared.clear()
-        if self.token is not None:
-            try:
-                self.token.undeclare()
-            except Exception:
-                pass
-            self.token = None
+        for name in ("ready_token", "token"):
+            token = getattr(self, name)
+            if token is not None:
+                try:
+                    token.undeclare()
+                except Exception:
+                    pass
+                setattr(self, name, None)
         try:
             self._events_pub.undeclare()
         except Exception:

@@ -17,6 +17,7 @@ class Keys:
         self.camera = f"{self.ns}/camera/poses"
         self.all = f"{self.ns}/**"
         self.alive_all = f"{self.ns}/alive/**"
+        self.ready_all = f"{self.ns}/ready/**"
 
     def sensors(self, rid: int | str) -> str:
         return f"{self.ns}/robot/{rid}/sensors"
@@ -32,6 +33,10 @@ class Keys:
 
     def alive(self, role: str, rid: int | str = 0) -> str:
         return f"{self.ns}/alive/{role}/{rid}"
+
+    def ready(self, role: str, rid: int | str = 0) -> str:
+        """Liveliness token of a process that sees every peer it talks to (start gate)."""
+        return f"{self.ns}/ready/{role}/{rid}"
 
     def relative(self, key: str) -> str:
         """The part of `key` after the namespace (e.g. `robot/2/pose`)."""

@@ -337,3 +337,9 @@ def from_json(data: bytes) -> Scenario:
         return msgspec.json.decode(data, type=Scenario)
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ScenarioError(f"resolved scenario: {exc}") from None
+
+
+def expected_processes(sc: Scenario) -> list[str]:
+    """`role/id` of every process a run of `sc` has (the liveliness tokens to wait for)."""
+    names = ["world/0"] + [f"robot/{i}" for i in range(1, sc.robots.count + 1)]
+    return names + (["recorder/0"] if sc.recorder.enabled else [])

@@ -239,6 +239,15 @@ class RecorderProcess:
             self.node.close()
 
 
+def _expected_from_config(data: bytes) -> list[str]:
+    """The processes of the run (to wait for their tokens); none if the config is unusable."""
+    from protocol.scenario import ScenarioError, expected_processes, from_json
+    try:
+        return expected_processes(from_json(data))
+    except ScenarioError:
+        return []
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of `platoon record` (the zenoh options are added by the CLI)."""
     parser.add_argument("--out", "-o", required=True, metavar="FILE", help="MCAP file to write")
@@ -289,9 +298,12 @@ def run(args: argparse.Namespace) -> int:
                 data = proc.node.fetch_config(timeout=args.config_timeout, stop=stop)
                 proc.store_config(data)
                 log(f"recorder: scenario {proc.scenario_name or '(unnamed)'} stored")
+                proc.node.ready(_expected_from_config(data), stop=stop)
             except TimeoutError as exc:
                 if not stop:
                     log(f"recorder: warning: {exc}; recording without the scenario", file=sys.stderr)
+        if proc.node.ready_token is None:
+            proc.node.ready([], stop=stop)
         while not stop:
             if rec.stop_requested_at is not None and time.monotonic() - rec.stop_requested_at >= STOP_GRACE:
                 break

@@ -15,7 +15,7 @@ import zenoh
 from protocol import codec
 from protocol.bus import BusOptions, Node, StopFlag
 from protocol.messages import CameraPoses, Control, Pose, Sensors
-from protocol.scenario import Scenario, ScenarioError, from_json
+from protocol.scenario import Scenario, ScenarioError, expected_processes, from_json
 from robot_agent.core import RobotCore
 
 log = logging.getLogger("platoon.robot")
@@ -173,6 +173,9 @@ def run(args) -> int:
             return 2
         proc = RobotProcess(node, scenario, args.id, stop)
         node.announce()
+        missing = node.ready(expected_processes(scenario), stop=stop)
+        if missing:
+            log.warning("still not seeing %s; starting anyway", ", ".join(missing))
         return proc.run()
     finally:
         if proc is not None:

@@ -141,20 +141,23 @@ def test_sigkill_of_the_recorder_leaves_a_readable_file(tmp_path):
 
 
 def test_malformed_and_nan_messages_are_rejected_and_truth_is_unaffected(tmp_path):
-    clean = Run(tmp_path, "paper-platoon", "sim.duration=1.5", seed=3, name="clean")
+    clean = Run(tmp_path, "paper-platoon", "sim.duration=4", seed=3, name="clean")
     code, _, err = clean.wait()
     assert code == 0, err
-    dirty = Run(tmp_path, "paper-platoon", "sim.duration=1.5", seed=3, name="dirty")
+    dirty = Run(tmp_path, "paper-platoon", "sim.duration=4", seed=3, name="dirty")
     ns = dirty.namespace
     sent = 0
     session = zenoh.open(BusOptions(connect=[dirty.endpoint]).zenoh_config())
     try:
-        wait_for(lambda: dirty.child_pid("world"), timeout=30)
+        # the coordinator declares its token just before it starts the clock
+        started = wait_for(lambda: any(r.ok for r in session.liveliness().get(f"{ns}/alive/coordinator/0",
+                                                                                 timeout=0.2)), timeout=30)
+        assert started
         bad = [b"{not json", b'{"step": 1, "t": NaN, "tau_r": 0, "tau_l": 0}',
                b'{"step": 1, "t": 0.1, "tau_r": "x", "tau_l": 0}', b'{"step": 1, "t": 0.1}', b"\xff\xfe"]
         keys = [f"{ns}/robot/1/cmd", f"{ns}/robot/2/pose", f"{ns}/robot/3/sensors"]
         deadline = time.monotonic() + 20
-        while dirty.proc.poll() is None and time.monotonic() < deadline and sent < 150:
+        while dirty.proc.poll() is None and time.monotonic() < deadline:
             for key in keys:
                 for payload in bad:
                     session.put(key, payload)

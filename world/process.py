@@ -16,7 +16,7 @@ import zenoh
 from protocol import codec
 from protocol.bus import BusOptions, Node, StopFlag
 from protocol.messages import CameraPoses, Clock, Cmd, Control, Sensors
-from protocol.scenario import Scenario, ScenarioError, from_json
+from protocol.scenario import Scenario, ScenarioError, expected_processes, from_json
 from world.camera import Camera
 from world.dynamics import WorldCore
 from world.truth import camera_message, truth_message
@@ -229,6 +229,9 @@ def run(args) -> int:
             return 2
         proc = WorldProcess(node, scenario, stop)
         node.announce()
+        missing = node.ready(expected_processes(scenario), stop=stop)
+        if missing:
+            log.warning("still not seeing %s; starting anyway", ", ".join(missing))
         return proc.run()
     finally:
         if proc is not None:
