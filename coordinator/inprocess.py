@@ -46,12 +46,16 @@ class InProcessResult:
     robots: list[RobotCore]
 
 
-def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True) -> InProcessResult:
+def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
+                  robot_initial_poses: list | None = None) -> InProcessResult:
+    """Step world and robots together; `robot_initial_poses` starts the robots' odometry
+    elsewhere than the world's start poses (an initial tracking error)."""
     n = sc.robots.count
     ids = list(range(1, n + 1))
     world = WorldCore(sc.params, sc, np.array(sc.robots.start_poses(), dtype=float))
     camera = Camera(sc.camera, sc.sim.seed, n)
-    robots = [RobotCore(sc, rid) for rid in ids]
+    robots = [RobotCore(sc, rid, initial_pose=None if robot_initial_poses is None else robot_initial_poses[rid - 1])
+              for rid in ids]
     summary = RunSummary.for_scenario(sc)
     tr = Trace()
     dt = sc.sim.control_period

@@ -49,13 +49,20 @@ class Surface:
         arg = x[..., None] * self._kx + y[..., None] * self._ky + self._phase
         return 0.5 + np.cos(arg) @ self._amp
 
-    def mu(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Local ``(mu_s, mu_k)`` at world positions ``x, y`` (same shape as the inputs)."""
+    def mu(self, x: np.ndarray, y: np.ndarray,
+           texture: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Local ``(mu_s, mu_k)`` at world positions ``x, y`` (same shape as the inputs).
+
+        ``texture``: precomputed ``texture(x', y')`` to use instead of evaluating it at
+        ``(x, y)`` (the world samples the smooth texture once per control period; patches
+        are always tested at ``(x, y)``).
+        """
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
         cfg = self.cfg
         if cfg.variation > 0.0:
-            scale = 1.0 + cfg.variation * self.texture(x, y)
+            f = self.texture(x, y) if texture is None else texture
+            scale = 1.0 + cfg.variation * f
             mu_s = cfg.mu_s * scale
             mu_k = cfg.mu_k * scale
         else:

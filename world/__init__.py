@@ -1,0 +1,10 @@
+"""True physics of the platoon: slipping dynamics, floor friction, motors, overhead camera.
+
+Plain numpy, no I/O: the world process (elsewhere) wires these to the bus.
+"""
+from world.camera import Camera
+from world.dynamics import WorldCore
+from world.motor import Motor, envelope_torque
+from world.surface import Surface
+
+__all__ = ["Camera", "Motor", "Surface", "WorldCore", "envelope_torque"]
