@@ -171,6 +171,7 @@ class Surface(_Section):
     mu_k: float = 0.24  # kinetic friction at the same spots
     variation: float = 0.03  # texture amplitude, relative: mu in [mu_s, mu_s*(1+variation)]
     length_scale: float = 0.4  # m, spatial scale of the texture
+    wheel_grip_spread: float = 0.05  # each robot wheel's tyre grips up to this much better (seeded, >= 1x)
     patches: list[Patch] = []
 
     def check(self) -> None:
@@ -179,6 +180,8 @@ class Surface(_Section):
             raise ValueError("`mu_k` must not exceed `mu_s`")
         if not 0 <= self.variation < 1:
             raise ValueError("`variation` must be in [0, 1)")
+        if not 0 <= self.wheel_grip_spread < 1:
+            raise ValueError("`wheel_grip_spread` must be in [0, 1)")
 
 
 class World(_Section):

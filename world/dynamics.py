@@ -45,6 +45,7 @@ class WorldCore:
         self.substeps = int(scenario.sim.substeps)
         self.load_transfer = bool(scenario.world.load_transfer)
         self.surface = Surface(scenario.surface, scenario.sim.seed)
+        self._grip = self.surface.grip(n)
         self.motor = Motor(params, scenario.motor)
         self.solver = ContactSolver(params)
 
@@ -192,6 +193,8 @@ class WorldCore:
             # no patches: the friction under each wheel is fixed for the control period
             friction = self.surface.mu(*self._wheel_positions(), texture) if texture is not None else \
                 self._uniform_friction()
+            if self._grip is not None:
+                friction = (friction[0] * self._grip, friction[1] * self._grip)
         for _ in range(self.substeps):
             self._substep(tau, texture, friction)
         self.wheels = self._stats_dict(self.substeps)
@@ -272,6 +275,8 @@ class WorldCore:
             wx = np.vstack((cx + bx, cx - bx))  # right wheel at body y = -b, left at +b
             wy = np.vstack((cy - by, cy + by))
             mu_s, mu_k = self.surface.mu(wx, wy, texture)
+            if self._grip is not None:
+                mu_s, mu_k = mu_s * self._grip, mu_k * self._grip
         else:
             mu_s, mu_k = friction
 

@@ -9,6 +9,12 @@ directions, random phases and wavelengths around ``cfg.length_scale``; the local
 floor's *lowest* value: the texture only adds grip, so a limiter built on ``cfg.mu_s`` is
 never optimistic on the plain floor.
 
+Tyres: no two wheels grip alike. ``grip(n)`` gives each robot's right and left wheel a
+seeded multiplier in ``[1, 1 + wheel_grip_spread]`` on every coefficient (floor and
+patches). Like the texture it only adds grip, so the nominal limit stays safe, but two
+robots, or the two wheels of one, slip differently once the limit is off: that is what
+makes spacing errors and sideways drift appear, as in the paper's platoon.
+
 Patches (applied in order, a later one wins where they overlap): inside
 ``[x_min, x_max] × [y_min, y_max]`` (bounds included) the patch's ``mu_s``, without
 texture, and ``mu_k = patch.mu_k`` if it is ``>= 0`` else ``patch.mu_s · cfg.mu_k /
@@ -28,7 +34,8 @@ N_WAVES = 6
 class Surface:
     def __init__(self, cfg: SurfaceConfig, seed: int) -> None:
         self.cfg = cfg
-        rng = np.random.default_rng([int(seed) % 2**64, 0x5355_5246])  # stream tag "SURF"
+        self._seed = int(seed) % 2**64
+        rng = np.random.default_rng([self._seed, 0x5355_5246])  # stream tag "SURF"
         k = 2.0 * math.pi / cfg.length_scale * rng.uniform(0.7, 1.3, N_WAVES)
         direction = rng.uniform(0.0, 2.0 * math.pi, N_WAVES)
         self._kx = k * np.cos(direction)
@@ -41,6 +48,13 @@ class Surface:
         for p in cfg.patches:
             mu_k = p.mu_k if p.mu_k >= 0 else p.mu_s * cfg.mu_k / cfg.mu_s
             self._patches.append((p.x_min, p.x_max, p.y_min, p.y_max, p.mu_s, min(mu_k, p.mu_s)))
+
+    def grip(self, n: int) -> np.ndarray | None:
+        """Per-wheel tyre multipliers, (2, N): row 0 right, row 1 left; None when uniform."""
+        if self.cfg.wheel_grip_spread <= 0.0:
+            return None
+        rng = np.random.default_rng([self._seed, 0x5459_5245])  # stream tag "TYRE"
+        return 1.0 + self.cfg.wheel_grip_spread * rng.uniform(0.0, 1.0, (2, n))
 
     def texture(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The smooth texture ``f(x, y) ∈ [0, 1]``."""
