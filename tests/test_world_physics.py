@@ -22,9 +22,12 @@ DT_CTRL = 0.01
 
 
 def make_core(n: int = 1, mu_s: float = 0.24, mu_k: float | None = None, motor: str = "ideal",
-              variation: float = 0.0, poses=None, load_transfer: bool = False, **sim) -> WorldCore:
+              variation: float = 0.0, poses=None, load_transfer: bool = False, grip_spread: float = 0.0,
+              **sim) -> WorldCore:
+    """A core on a uniform floor (no texture, identical tyres) by default."""
     data = {
-        "surface": {"mu_s": mu_s, "mu_k": mu_s if mu_k is None else mu_k, "variation": variation},
+        "surface": {"mu_s": mu_s, "mu_k": mu_s if mu_k is None else mu_k, "variation": variation,
+                    "wheel_grip_spread": grip_spread},
         "motor": {"model": motor},
         "world": {"load_transfer": load_transfer},
         "sim": sim,

@@ -28,10 +28,11 @@ def small_or(limit: float):
 robot_state = st.tuples(torque, torque, speed, small_or(0.3), small_or(4.0), small_or(0.5), small_or(0.5))
 
 
-def make_core(states, mu_s, ratio, variation, seed=1):
+def make_core(states, mu_s, ratio, variation, seed=1, grip_spread=0.0):
     scenario = from_dict({
         "sim": {"seed": seed},
-        "surface": {"mu_s": mu_s, "mu_k": mu_s * ratio, "variation": variation, "length_scale": 0.3},
+        "surface": {"mu_s": mu_s, "mu_k": mu_s * ratio, "variation": variation, "length_scale": 0.3,
+                    "wheel_grip_spread": grip_spread},
         "motor": {"model": "ideal"},
     })
     n = len(states)
@@ -64,9 +65,9 @@ def check_coulomb(core: WorldCore) -> None:
 
 @FAST
 @given(states=st.lists(robot_state, min_size=1, max_size=6), mu_s=st.floats(0.05, 1.0),
-       ratio=st.floats(0.5, 1.0), variation=st.floats(0.0, 0.3))
-def test_coulomb_conditions_every_substep(states, mu_s, ratio, variation):
-    core, tau = make_core(states, mu_s, ratio, variation)
+       ratio=st.floats(0.5, 1.0), variation=st.floats(0.0, 0.3), grip=st.floats(0.0, 0.3))
+def test_coulomb_conditions_every_substep(states, mu_s, ratio, variation, grip):
+    core, tau = make_core(states, mu_s, ratio, variation, grip_spread=grip)
     for _ in range(12):
         core.substep(tau)
         check_coulomb(core)
@@ -77,7 +78,7 @@ def test_coulomb_conditions_every_substep(states, mu_s, ratio, variation):
 @given(states=st.lists(robot_state, min_size=1, max_size=6), mu_s=st.floats(0.05, 1.0),
        ratio=st.floats(0.5, 1.0))
 def test_zero_torque_never_adds_kinetic_energy(states, mu_s, ratio):
-    core, _ = make_core(states, mu_s, ratio, 0.05)
+    core, _ = make_core(states, mu_s, ratio, 0.05, grip_spread=0.1)
     energy = core.kinetic_energy()
     for _ in range(25):
         core.substep(np.zeros((len(states), 2)))
@@ -92,7 +93,7 @@ def test_zero_torque_never_adds_kinetic_energy(states, mu_s, ratio):
 def test_step_is_deterministic(states, mu_s, ratio, seed):
     runs = []
     for _ in range(2):
-        core, tau = make_core(states, mu_s, ratio, 0.1, seed=seed)
+        core, tau = make_core(states, mu_s, ratio, 0.1, seed=seed, grip_spread=0.05)
         for k in range(4):
             core.step(tau * (1 - 0.3 * k))
         runs.append((core.axle_pose(), core.forward_speed(), core.omega.copy(), core.wheel_angle,
@@ -212,3 +213,33 @@ def test_surface_patches():
             slipping_at = wheel_x
             break
     assert slipping_at is not None and 0.3 <= slipping_at <= 0.3 + 0.02
+
+
+def test_tyre_grip_multipliers():
+    cfg = from_dict({"surface": {"wheel_grip_spread": 0.05}}).surface
+    g = Surface(cfg, 8).grip(500)
+    assert g.shape == (2, 500)
+    assert g.min() >= 1.0 and g.max() <= 1.05 and g.max() - g.min() > 0.04
+    np.testing.assert_array_equal(g, Surface(cfg, 8).grip(500))
+    assert not np.array_equal(g, Surface(cfg, 9).grip(500))
+    assert Surface(from_dict({"surface": {"wheel_grip_spread": 0.0}}).surface, 8).grip(5) is None
+    # in the world each wheel's coefficients carry its own multiplier
+    scenario = from_dict({"surface": {"variation": 0.0, "wheel_grip_spread": 0.05}, "sim": {"seed": 8}})
+    core = WorldCore(scenario.params, scenario, np.zeros((500, 3)))
+    core.substep(np.zeros((500, 2)))
+    np.testing.assert_allclose(core.contact["mu_s"], 0.24 * g)
+
+
+def test_dd_fallback_agrees_with_newton():
+    """The globally convergent fallback of the both-sliding solve gives the same impulses."""
+    rng = np.random.default_rng(3)
+    n = 600
+    solver = ContactSolver(P)
+    a0, a1, c = rng.normal(0, 0.01, (3, n)) * rng.choice([0.01, 1.0], (3, n))
+    R0, R1 = rng.uniform(0.2, 5, (2, n)) * 1e-3
+    r = solver.solve_fixed(a0, a1, c, R0, R1)
+    dd = np.flatnonzero(r[4] & r[5])
+    assert dd.size > 100
+    fallback = solver._continuation(a0[dd], a1[dd], c[dd], R0[dd], R1[dd])
+    for got, newton in zip(fallback, r[:4]):
+        np.testing.assert_allclose(got, newton[dd], rtol=0, atol=1e-9 * R0.max())

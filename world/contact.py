@@ -281,6 +281,16 @@ class ContactSolver:
             return 0.5 * quad + R0 * np.sqrt(v0 * v0 + v2 * v2 + eps2) + R1 * np.sqrt(v1 * v1 + v2 * v2 + eps2)
 
         eps = scale
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            v0, v1, v2 = self._smoothed_newton(objective, a0, a1, c, R0, R1, v0, v1, v2, eps, scale)
+        n0 = np.hypot(v0, v2)
+        n1 = np.hypot(v1, v2)
+        k0 = np.divide(R0, n0, out=np.zeros_like(n0), where=n0 > 0)
+        k1 = np.divide(R1, n1, out=np.zeros_like(n1), where=n1 > 0)
+        return -k0 * v0, -k1 * v1, -k0 * v2, -k1 * v2
+
+    def _smoothed_newton(self, objective, a0, a1, c, R0, R1, v0, v1, v2, eps, scale):
+        (K00, K01, K02), (K10, K11, K12), (K20, K21, K22) = self._Kf
         while True:
             eps2 = eps * eps
             for _ in range(8):
@@ -294,7 +304,7 @@ class ContactSolver:
                 H00 = K00 + h0 * (v2 * v2 + eps2)
                 H11 = K11 + h1 * (v2 * v2 + eps2)
                 H22 = K22 + h0 * (v0 * v0 + eps2) + h1 * (v1 * v1 + eps2)
-                H01 = K01 + 0.0 * h0
+                H01 = K01
                 H02 = K02 - h0 * v0 * v2
                 H12 = K12 - h1 * v1 * v2
                 C00 = H11 * H22 - H12 * H12
@@ -317,13 +327,8 @@ class ContactSolver:
                     t = np.where(good, t, 0.5 * t)
                 v0, v1, v2 = v0 + t * D0, v1 + t * D1, v2 + t * D2
             if np.all(eps <= 1e-15 * scale):
-                break
+                return v0, v1, v2
             eps = np.maximum(eps * 0.1, 1e-15 * scale)
-        n0 = np.hypot(v0, v2)
-        n1 = np.hypot(v1, v2)
-        k0 = np.divide(R0, n0, out=np.zeros_like(n0), where=n0 > 0)
-        k1 = np.divide(R1, n1, out=np.zeros_like(n1), where=n1 > 0)
-        return -k0 * v0, -k1 * v1, -k0 * v2, -k1 * v2
 
     # ------------------------------------------------------------------ static/kinetic
     def solve(self, a0, a1, c, Rs0, Rs1, Rk0, Rk1):

@@ -18,8 +18,6 @@ No loop over robots: every operation is on arrays of length N.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from protocol.params import RobotParams
