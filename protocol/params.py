@@ -73,6 +73,17 @@ class RobotParams(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         force = tau * self.traction_per_torque
         return 2.0 * force / (self.m_t * self.r)
 
+    def motor_torque(self, tau_cmd: float, wheel_rate: float) -> float:
+        """Torque the current-limited DC motor delivers for `tau_cmd` at `wheel_rate`.
+
+        Scalar form of the world's motor envelope, for the robot's own use (its friction
+        estimator must not take the command for the torque when the motor runs out of
+        voltage near its no-load speed).
+        """
+        line = max(self.motor_stall_torque * (1.0 - abs(wheel_rate) / self.motor_no_load_speed), 0.0)
+        limit = min(line, self.motor_peak_torque) if tau_cmd * wheel_rate > 0.0 else self.motor_peak_torque
+        return max(-limit, min(limit, tau_cmd))
+
     @property
     def m_eff(self) -> float:
         """Mass seen by the wheel torques when rolling: body plus reflected wheel spin inertia."""

@@ -133,6 +133,7 @@ class Limiter(_Section):
     safety: float = 1.0  # fraction of tau_max allowed (paper's conservative choice: 0.8)
     mode: Literal["per_wheel", "curvature"] = "per_wheel"
     adaptive: bool = False  # use the online friction estimate instead of mu_nominal
+    adaptive_above_nominal: bool = False  # let the estimate raise the limit above mu_nominal (default: only lower it)
 
     def check(self) -> None:
         _positive(self, "mu_nominal")

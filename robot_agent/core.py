@@ -131,7 +131,11 @@ class RobotCore:
             given = min(peak, lim.limit) if self.limiter.enabled else peak
             sat = [(1 if d > 0 else -1) if abs(d) > given else 0 for d in demand]
             self.inner.integrate(inner.v_e, inner.w_e, dt, sat[0], sat[1])
-        self.estimator.record_torque(t, lim.tau_r, lim.tau_l)
+        if sc.motor.model == "envelope":  # what the motors will deliver at the wheels' speed
+            rate_r, rate_l = (odo.v + p.b * odo.omega) / p.r, (odo.v - p.b * odo.omega) / p.r
+            self.estimator.record_torque(t, p.motor_torque(lim.tau_r, rate_r), p.motor_torque(lim.tau_l, rate_l))
+        else:
+            self.estimator.record_torque(t, lim.tau_r, lim.tau_l)
         self._source = ref.source
 
         out = StepOutput(

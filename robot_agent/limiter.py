@@ -1,7 +1,9 @@
 """The slip-avoiding torque limiter (paper Eq. 4 used as a saturation).
 
 limit = safety * tau_max(mu), with mu = limiter.mu_nominal, or the online friction
-estimate when limiter.adaptive. Modes:
+estimate when limiter.adaptive. By default the estimate can only lower mu below
+mu_nominal (a transient high estimate never loosens the limit); with
+limiter.adaptive_above_nominal it may also raise it, for a floor better than believed. Modes:
 * "per_wheel" (the paper): each wheel's torque is clipped to [-limit, +limit] on its own.
 * "curvature": if either wheel exceeds the limit both torques are scaled by the same factor
   so that the larger one meets it; the ratio tau_R / tau_L, hence the commanded
@@ -39,11 +41,12 @@ class TorqueLimiter:
         self.mode = config.mode
         self.adaptive = config.adaptive
         self.mu_nominal = config.mu_nominal
+        self.above_nominal = config.adaptive_above_nominal
 
     def mu(self, mu_estimate: float | None = None) -> float:
         """The mu the limit is computed from."""
         if self.adaptive and mu_estimate is not None and mu_estimate > 0:
-            return mu_estimate
+            return mu_estimate if self.above_nominal else min(mu_estimate, self.mu_nominal)
         return self.mu_nominal
 
     def limit(self, mu_estimate: float | None = None) -> float:

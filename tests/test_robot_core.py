@@ -531,3 +531,16 @@ def test_reference_jump_is_not_differentiated_into_feed_forward():
             assert out.status.x_e > 0.03  # the jump is there
             assert abs(core.inner.a_v) < 0.5  # but not in the feed-forward
     assert abs(out.status.x_e) < 0.02  # and the feedback takes it up
+
+
+def test_adaptive_limit_only_lowers_mu_unless_asked():
+    from protocol.params import RobotParams
+    from protocol.scenario import Limiter
+    from robot_agent.limiter import TorqueLimiter
+
+    p = RobotParams()
+    lim = TorqueLimiter(p, Limiter(adaptive=True, mu_nominal=0.24))
+    assert lim.limit(0.12) == pytest.approx(p.tau_max(0.12))
+    assert lim.limit(0.40) == pytest.approx(p.tau_max(0.24))
+    up = TorqueLimiter(p, Limiter(adaptive=True, mu_nominal=0.24, adaptive_above_nominal=True))
+    assert up.limit(0.40) == pytest.approx(p.tau_max(0.40))
