@@ -18,7 +18,11 @@ setup: $(STAMP)
 
 run: $(STAMP)
 	$(BIN)/platoon run paper-platoon --record $(RUNS)/paper-platoon.mcap
+	$(BIN)/platoon run paper-platoon-unlimited --record $(RUNS)/paper-platoon-unlimited.mcap
+	$(BIN)/platoon compare $(RUNS)/paper-platoon.mcap $(RUNS)/paper-platoon-unlimited.mcap
 	$(BIN)/platoon report $(RUNS)/paper-platoon.mcap --out $(RUNS)/paper-platoon-report
+	@echo "recordings: $(RUNS)/paper-platoon.mcap, $(RUNS)/paper-platoon-unlimited.mcap"
+	@echo "plots: $(RUNS)/paper-platoon-report/ (platoon report FILE for the other); open a .mcap in Foxglove; docs/results.md compares with the paper"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -191,7 +191,7 @@ def run(args) -> int:
     from coordinator.launcher import Launcher
     from coordinator.scenarios import load_scenario
 
-    console = Console(stderr=True)
+    console = Console(stderr=True, width=None if sys.stderr.isatty() else 140)
     overrides = list(args.overrides)
     if args.mode:
         overrides.append(f'sim.mode="{args.mode}"')

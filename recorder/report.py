@@ -430,7 +430,8 @@ def _ratio(a: float, b: float) -> str:
         return "-"
     if a <= 0:
         return "-" if b <= 0 else "inf"
-    return f"x{b / a:.2f}"
+    ratio = b / a
+    return f"x{ratio:.2f}" if ratio < 1000 else ">x1000"
 
 
 def _diff(a: float, b: float, digits: int = 2) -> str:
