@@ -194,3 +194,15 @@ def test_ctrl_c_leaves_no_process_and_a_complete_recording(tmp_path):
         reader = make_reader(f)
         summary = reader.get_summary()  # a complete file has a summary section with the index
         assert summary is not None and summary.statistics.message_count > 100
+
+
+def test_realtime_mode_keeps_pace_with_the_wall_clock(tmp_path):
+    run = Run(tmp_path, "paper-platoon", "sim.duration=1.5", extra=("--mode", "realtime"))
+    code, result, err = run.wait()
+    assert code == 0, err
+    assert result["complete"]
+    # paced: a real-time run cannot finish its 1.5 simulated seconds in less wall time
+    assert result["run_wall_s"] >= 1.45
+    topics = read_mcap(run.mcap)
+    done = [e for e in events(topics, run.namespace) if e["kind"] == "run_complete"]
+    assert done and "deadline misses" in done[0]["message"]
