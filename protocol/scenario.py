@@ -187,7 +187,6 @@ class Surface(_Section):
 
 class World(_Section):
     load_transfer: bool = False  # longitudinal load transfer with CoM height h
-    solver_iterations: int = 12
 
 
 class Camera(_Section):
