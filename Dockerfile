@@ -9,6 +9,8 @@ COPY coordinator coordinator
 COPY recorder recorder
 COPY scenarios scenarios
 RUN pip install --no-cache-dir -e .
+# compile the physics kernel once at build time (numba caches it), so no container pays ~3 s at start
+RUN python -c "import numpy as np; from protocol.scenario import from_dict; from world.dynamics import WorldCore; s = from_dict({}); WorldCore(s.params, s, np.zeros((1, 3)))"
 ENV PYTHONUNBUFFERED=1
 ENTRYPOINT []
 CMD ["platoon", "--help"]

@@ -11,6 +11,9 @@ draw every control step, and prints one JSON object per line:
 two differ only when the machine is busy). ``--torque T``: torques uniform in ±T N·m
 (default 0.13, the motor's peak, so that about half the wheels slide; 0.05 keeps every
 wheel rolling). ``slipping_fraction``: share of wheel-steps that slid.
+
+The physics is compiled (world/kernel.py, numba); constructing the first core compiles it
+or loads it from numba's disk cache, which is outside the timed loop.
 """
 from __future__ import annotations
 

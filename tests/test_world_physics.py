@@ -82,6 +82,23 @@ def test_inactive_robots_get_zero_torque():
     np.testing.assert_array_equal(core.wheels["torque"][1], [0.0, 0.0])
 
 
+def test_state_arrays_are_snapshots_and_inputs_never_recompile():
+    """Arrays read from the core do not change under later steps, and any array-like
+    input reaches the compiled kernel with the one signature it was compiled for."""
+    from world import kernel
+
+    core = make_core(2, motor="envelope")
+    core.step(both(0.05, 2))
+    before = (core.omega, core.forward_speed(), core.wheel_rate, core.axle_pose(), core.wheels["torque"])
+    snap = [a.copy() for a in before]
+    core.step([[0.03, 0.01], [0.01, 0.03]], active=[1, 1])  # lists, ints
+    core.substep(np.asfortranarray(both(0.02, 2)), active=np.array([True, False]))
+    core.step(both(0, 2).astype(np.float32))
+    for a, b in zip(before, snap):
+        np.testing.assert_array_equal(a, b)
+    assert len(kernel.advance.signatures) == 1
+
+
 # ----------------------------------------------------------------------------- rolling (Eq. 2)
 
 @pytest.mark.parametrize("tau", [0.01, 0.05, 0.999 * P.tau_max(0.24)])

@@ -240,6 +240,6 @@ def test_dd_fallback_agrees_with_newton():
     r = solver.solve_fixed(a0, a1, c, R0, R1)
     dd = np.flatnonzero(r[4] & r[5])
     assert dd.size > 100
-    fallback = solver._continuation(a0[dd], a1[dd], c[dd], R0[dd], R1[dd])
+    fallback = solver.continuation(a0[dd], a1[dd], c[dd], R0[dd], R1[dd])
     for got, newton in zip(fallback, r[:4]):
         np.testing.assert_allclose(got, newton[dd], rtol=0, atol=1e-9 * R0.max())

@@ -1,6 +1,6 @@
 """True physics of the platoon: slipping dynamics, floor friction, motors, overhead camera.
 
-Plain numpy, no I/O: the world process (elsewhere) wires these to the bus.
+Numpy state with the substep loop compiled by numba (world/kernel.py), no I/O: the world process (elsewhere) wires these to the bus.
 """
 from world.camera import Camera
 from world.dynamics import WorldCore

@@ -9,7 +9,8 @@ Two models (``scenario.motor.model``):
   never goes below zero: beyond the no-load speed a motor cannot push any more. Torque
   against the direction of rotation (braking, regenerative) is only limited by the peak.
 
-Everything is vectorised: arrays of any (matching) shape.
+The envelope itself is ``world.kernel.envelope`` (compiled, called by the world's substep
+for every wheel); the functions here apply it to arrays of any (matching) shape.
 """
 from __future__ import annotations
 
@@ -17,22 +18,23 @@ import numpy as np
 
 from protocol.params import RobotParams
 from protocol.scenario import Motor as MotorConfig
+from world import kernel
 
 
 def envelope_torque(tau_cmd: np.ndarray, wheel_rate: np.ndarray, peak: float, stall: float,
                     no_load_speed: float) -> np.ndarray:
     """Torque a current-limited DC motor delivers for ``tau_cmd`` at ``wheel_rate``."""
-    tau_cmd = np.asarray(tau_cmd, dtype=float)
-    wheel_rate = np.asarray(wheel_rate, dtype=float)
-    # Available torque in the direction of rotation, from the motor line, never negative.
-    line = np.maximum(stall * (1.0 - np.abs(wheel_rate) / no_load_speed), 0.0)
-    motoring = tau_cmd * wheel_rate > 0.0
-    limit = np.where(motoring, np.minimum(line, peak), peak)
-    return np.clip(tau_cmd, -limit, limit)
+    tau, rate = np.broadcast_arrays(np.asarray(tau_cmd, dtype=np.float64),
+                                    np.asarray(wheel_rate, dtype=np.float64))
+    out = np.empty(tau.shape)
+    kernel.envelope_many(np.ascontiguousarray(tau).ravel(), np.ascontiguousarray(rate).ravel(),
+                         float(peak), float(stall), float(no_load_speed), out.reshape(-1))
+    return out[()] if out.ndim == 0 else out
 
 
 class Motor:
-    """The two drive motors of every robot; ``apply`` is called once per physics substep."""
+    """The two drive motors of every robot: the model and its constants (the world's
+    kernel applies them at every substep)."""
 
     def __init__(self, params: RobotParams, cfg: MotorConfig) -> None:
         self.model = cfg.model

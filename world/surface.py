@@ -19,6 +19,10 @@ Patches (applied in order, a later one wins where they overlap): inside
 ``[x_min, x_max] × [y_min, y_max]`` (bounds included) the patch's ``mu_s``, without
 texture, and ``mu_k = patch.mu_k`` if it is ``>= 0`` else ``patch.mu_s · cfg.mu_k /
 cfg.mu_s`` (the floor's ratio). A patch ``mu_k`` above its ``mu_s`` is capped at ``mu_s``.
+
+The evaluation is compiled (``world.kernel.texture_at`` and ``floor_mu``, which the world's
+substep calls for every wheel); this class draws the seeded waves, tabulates the patches
+and applies the same functions to arrays.
 """
 from __future__ import annotations
 
@@ -27,6 +31,7 @@ import math
 import numpy as np
 
 from protocol.scenario import Surface as SurfaceConfig
+from world import kernel
 
 N_WAVES = 6
 
@@ -44,10 +49,14 @@ class Surface:
         amp = rng.uniform(0.5, 1.0, N_WAVES)
         # f = 1/2 + 1/2 * sum(amp cos(.)) / sum(amp)  ∈ [0, 1]
         self._amp = 0.5 * amp / amp.sum()
-        self._patches = []
+        #: the waves as the kernel reads them, rows kx, ky, phase, amplitude
+        self.waves = np.ascontiguousarray(np.vstack((self._kx, self._ky, self._phase, self._amp)))
+        patches = []
         for p in cfg.patches:
             mu_k = p.mu_k if p.mu_k >= 0 else p.mu_s * cfg.mu_k / cfg.mu_s
-            self._patches.append((p.x_min, p.x_max, p.y_min, p.y_max, p.mu_s, min(mu_k, p.mu_s)))
+            patches.append((p.x_min, p.x_max, p.y_min, p.y_max, p.mu_s, min(mu_k, p.mu_s)))
+        #: the patches as the kernel reads them, rows x_min, x_max, y_min, y_max, mu_s, mu_k
+        self.patches = np.array(patches, dtype=np.float64).reshape(len(patches), 6)
 
     def grip(self, n: int) -> np.ndarray | None:
         """Per-wheel tyre multipliers, (2, N): row 0 right, row 1 left; None when uniform."""
@@ -58,10 +67,11 @@ class Surface:
 
     def texture(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The smooth texture ``f(x, y) ∈ [0, 1]``."""
-        x = np.asarray(x, dtype=float)
-        y = np.asarray(y, dtype=float)
-        arg = x[..., None] * self._kx + y[..., None] * self._ky + self._phase
-        return 0.5 + np.cos(arg) @ self._amp
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+        out = np.empty(x.shape)
+        kernel.texture_many(np.ascontiguousarray(x).ravel(), np.ascontiguousarray(y).ravel(), self.waves,
+                            out.reshape(-1))
+        return out
 
     def mu(self, x: np.ndarray, y: np.ndarray,
            texture: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -71,20 +81,16 @@ class Surface:
         ``(x, y)`` (the world samples the smooth texture once per control period; patches
         are always tested at ``(x, y)``).
         """
-        x = np.asarray(x, dtype=float)
-        y = np.asarray(y, dtype=float)
         cfg = self.cfg
-        if cfg.variation > 0.0:
-            f = self.texture(x, y) if texture is None else texture
-            scale = 1.0 + cfg.variation * f
-            mu_s = cfg.mu_s * scale
-            mu_k = cfg.mu_k * scale
-        else:
-            mu_s = np.full(np.broadcast_shapes(x.shape, y.shape), cfg.mu_s)
-            mu_k = np.full_like(mu_s, cfg.mu_k)
-        for x_min, x_max, y_min, y_max, p_mu_s, p_mu_k in self._patches:
-            inside = (x >= x_min) & (x <= x_max) & (y >= y_min) & (y <= y_max)
-            if inside.any():
-                mu_s = np.where(inside, p_mu_s, mu_s)
-                mu_k = np.where(inside, p_mu_k, mu_k)
+        arrays = [np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)]
+        use_f = texture is not None and cfg.variation > 0.0
+        if use_f:
+            arrays.append(np.asarray(texture, dtype=np.float64))
+        arrays = np.broadcast_arrays(*arrays)
+        flat = [np.ascontiguousarray(a).ravel() for a in arrays]
+        f = flat[2] if use_f else flat[0]  # (not read unless use_f)
+        mu_s = np.empty(arrays[0].shape)
+        mu_k = np.empty(arrays[0].shape)
+        kernel.mu_many(flat[0], flat[1], f, use_f, float(cfg.mu_s), float(cfg.mu_k), float(cfg.variation),
+                       self.waves, self.patches, mu_s.reshape(-1), mu_k.reshape(-1))
         return mu_s, mu_k
