@@ -40,7 +40,12 @@ def add_arguments(p) -> None:
 
 
 class Coordinator:
-    def __init__(self, node: Node, sc, console, quiet: bool):
+    """The live side of a run. With `live_summary` it decodes every truth, pose, status
+    and camera message for the final table; when a local recording will exist it does
+    not (each delivery costs the 2-core machine ~0.1 ms) and the table is read from the
+    finished file instead, with the same code as `platoon report`."""
+
+    def __init__(self, node: Node, sc, console, quiet: bool, live_summary: bool = True):
         self.node = node
         self.sc = sc
         self.console = console
@@ -61,11 +66,12 @@ class Coordinator:
         k = node.keys
         self._queryable = node.session.declare_queryable(k.config, self.on_query)
         node.subscribe(k.clock, Clock, self.on_clock)
-        node.subscribe(k.truth, Truth, self.on_truth)
-        node.subscribe(f"{k.ns}/robot/*/pose", Pose, self.on_pose)
-        node.subscribe(f"{k.ns}/robot/*/status", Status, self.on_status)
-        node.subscribe(k.camera, CameraPoses, self.on_camera)
         node.subscribe(k.events, Event, self.on_event)
+        if live_summary:
+            node.subscribe(k.truth, Truth, self.on_truth)
+            node.subscribe(f"{k.ns}/robot/*/pose", Pose, self.on_pose)
+            node.subscribe(f"{k.ns}/robot/*/status", Status, self.on_status)
+            node.subscribe(k.camera, CameraPoses, self.on_camera)
         self._alive_sub = node.session.liveliness().declare_subscriber(k.ready_all, self.on_alive, history=True)
         self.pub_control = node.publisher(k.control)
 
@@ -209,7 +215,8 @@ def run(args) -> int:
     except zenoh.ZError as exc:
         raise UserError(f"cannot open the zenoh session on {opts.listen or opts.connect}: {exc} "
                         "(is another run using the port? pick another with --listen)") from None
-    coord = Coordinator(node, sc, console, args.quiet)
+    from_file = record and not args.attach  # the table can be read from our own recording
+    coord = Coordinator(node, sc, console, args.quiet, live_summary=not from_file)
     launcher = None
     interrupted = False
     try:
@@ -272,8 +279,27 @@ def run(args) -> int:
     return _finish(args, sc, coord, launcher, record, record_path, interrupted, console)
 
 
+def _summary_from_file(coord, record_path: Path, console):
+    """The results of the run as recorded (same code as `platoon report`)."""
+    from recorder.reader import RecordingError
+    from recorder.report import load_run
+
+    try:
+        summary = load_run(record_path).summary
+    except RecordingError as exc:
+        console.print(f"[red]error[/] cannot read the recording for the table: {exc}")
+        return coord.summary
+    for kind, n in coord.summary.events.items():  # events seen live, e.g. after the recorder died
+        summary.events[kind] = max(summary.events.get(kind, 0), n)
+    for rid, res in coord.summary.robots.items():
+        summary.robots[rid].failed |= res.failed
+    return summary
+
+
 def _finish(args, sc, coord, launcher, record, record_path, interrupted, console) -> int:
     summary = coord.summary
+    if record and not args.attach:
+        summary = _summary_from_file(coord, record_path, console)
     crashed = [c for c in (launcher.children if launcher else [])
                if c.proc.returncode not in (0, None) and not (c.role == "robot" and summary.robots[c.rid].failed)]
     for c in crashed:
