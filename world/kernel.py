@@ -138,6 +138,13 @@ def mu_many(x, y, f, use_f, mu_s, mu_k, variation, waves, patches, out_s, out_k)
 
 # --------------------------------------------------------------------------- contact
 @jit
+def _sym3_cofactors(a00, a01, a02, a11, a12, a22):
+    """Cofactors of a symmetric 3x3 matrix (its inverse times the determinant)."""
+    return (a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11,
+            a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01)
+
+
+@jit
 def _dd_system(a0, a1, c, R0, R1, f, sg, C):
     """Impulses for (f, σ), residuals 1/|P_i| − 1/R_i and their Jacobian (contact.py)."""
     A00, A11, A22 = C[C_A + 0], C[C_A + 4], C[C_A + 8]
@@ -150,12 +157,7 @@ def _dd_system(a0, a1, c, R0, R1, f, sg, C):
     B11 = A11 + sf
     B22 = A22 + sf * h
     # inverse of the symmetric B = A + Λ by cofactors
-    C00 = B11 * B22 - A12 * A12
-    C01 = A02 * A12 - A01 * B22
-    C02 = A01 * A12 - A02 * B11
-    C11 = B00 * B22 - A02 * A02
-    C12 = A01 * A02 - B00 * A12
-    C22 = B00 * B11 - A01 * A01
+    C00, C01, C02, C11, C12, C22 = _sym3_cofactors(B00, A01, A02, B11, A12, B22)
     ninv = -1.0 / (B00 * C00 + A01 * C01 + A02 * C02)
     # P = −B⁻¹ s₀
     X0 = (C00 * a0 + C01 * a1 + C02 * c) * ninv
@@ -221,12 +223,7 @@ def continuation(a0, a1, c, R0, R1, C):
             H01 = K01
             H02 = K02 - h0 * v0 * v2
             H12 = K12 - h1 * v1 * v2
-            C00 = H11 * H22 - H12 * H12
-            C01 = H02 * H12 - H01 * H22
-            C02 = H01 * H12 - H02 * H11
-            C11 = H00 * H22 - H02 * H02
-            C12 = H01 * H02 - H00 * H12
-            C22 = H00 * H11 - H01 * H01
+            C00, C01, C02, C11, C12, C22 = _sym3_cofactors(H00, H01, H02, H11, H12, H22)
             det = H00 * C00 + H01 * C01 + H02 * C02
             D0 = -(C00 * G0 + C01 * G1 + C02 * G2) / det
             D1 = -(C01 * G0 + C11 * G1 + C12 * G2) / det
