@@ -2,14 +2,17 @@
 
 For N = 1, 3, 10, 30 robots, with and without the recorder, runs `platoon run` (real
 processes, loopback) and prints one JSON object per line:
-  {"robots", "recorded", "steps_per_s", "realtime_factor", "rtt_s", "period_over_rtt"}
-`rtt_s` is the median zenoh publish->echo round trip between two processes, measured in
+  {"robots", "recorded", "steps_per_s", "realtime_factor", "rtt_s", "period_over_rtt", "cpu_s"}
+`cpu_s` is the CPU time of all the run's processes together (start-up included: numba
+compiles the physics kernel in each world, ~3 s). `rtt_s` is the median zenoh
+publish->echo round trip between two processes, measured in
 the same run just before each measurement, so the ratio means something on a noisy machine.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import resource
 import socket
 import statistics
 import subprocess
@@ -81,8 +84,12 @@ def run_once(robots: int, recorded: bool, duration: float) -> dict:
                 "--set", f"robots.count={robots}", "--set", "robots.start=[]",
                 "--set", f"sim.duration={duration}", "--namespace", f"bench{port}"]
         args += ["--record", f"{tmp}/b.mcap"] if recorded else ["--no-record"]
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         out = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
     result = json.loads([line for line in out.stdout.splitlines() if line.startswith("{")][-1])
+    # the coordinator waits for its children, so their CPU time is in its RUSAGE_CHILDREN
+    result["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return result
 
 
@@ -99,7 +106,8 @@ def main() -> None:
             period = 1.0 / steps_per_s
             print(json.dumps({"robots": n, "recorded": recorded, "steps_per_s": round(steps_per_s, 1),
                               "realtime_factor": round(steps_per_s * 0.01, 2), "rtt_s": rtt,
-                              "period_over_rtt": round(period / rtt, 2)}), flush=True)
+                              "period_over_rtt": round(period / rtt, 2),
+                              "cpu_s": round(res["cpu_s"], 2)}), flush=True)
 
 
 if __name__ == "__main__":

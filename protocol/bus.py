@@ -182,8 +182,15 @@ class Node:
         self._declared.append(pub)
         return pub
 
-    def subscribe(self, key: str, kind, handler: Callable, raw: bool = False):
-        """Subscribe with validation: `handler(msg, key)` only ever sees a valid message."""
+    def subscribe(self, key: str, kind, handler: Callable, raw: bool = False, direct: bool = True):
+        """Subscribe with validation: `handler(msg, key)` only ever sees a valid message.
+
+        `direct` (default) runs the handler on zenoh's own receiving thread instead of
+        zenoh-python's default hand-off to a Python thread per subscriber: one thread
+        wake-up less per message (see docs/runtime.md, "Where the time goes"). A direct
+        handler must not block for long (it holds up that link's reception); it may
+        publish. With `direct=False` the handler runs on a Python thread of its own.
+        """
 
         def callback(sample: zenoh.Sample) -> None:
             keystr = str(sample.key_expr)
@@ -198,7 +205,8 @@ class Node:
                 return
             handler(msg, keystr)
 
-        sub = self.session.declare_subscriber(key, callback)
+        sub = self.session.declare_subscriber(
+            key, zenoh.handlers.Callback(callback, indirect=False) if direct else callback)
         self._declared.append(sub)
         return sub
 

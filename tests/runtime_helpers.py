@@ -40,6 +40,20 @@ class Run:
                 result = json.loads(line)
         return self.proc.returncode, result, err
 
+    def wait_started(self, timeout: float = 60) -> bool:
+        """Wait until the coordinator has started the clock (it declares its token just before)."""
+        import zenoh
+
+        from protocol.bus import BusOptions
+
+        session = zenoh.open(BusOptions(connect=[self.endpoint]).zenoh_config())
+        try:
+            key = f"{self.namespace}/alive/coordinator/0"
+            return bool(wait_for(lambda: any(r.ok for r in session.liveliness().get(key, timeout=0.2)),
+                                 timeout=timeout))
+        finally:
+            session.close()
+
     def children(self) -> list[int]:
         """PIDs of this run's child processes (they connect to its endpoint)."""
         pids = []

@@ -83,7 +83,8 @@ def test_sigkill_of_a_robot_is_detected_reported_and_the_run_completes(tmp_path)
     run = Run(tmp_path, "paper-platoon", "sim.duration=60", "sim.mode=\"realtime\"")
     pid = wait_for(lambda: run.child_pid("robot", 2), timeout=30)
     assert pid
-    time.sleep(1.5)
+    assert run.wait_started()
+    time.sleep(1.0)
     killed_at = time.time_ns()
     import os
     os.kill(pid, signal.SIGKILL)
@@ -126,6 +127,7 @@ def test_sigkill_of_the_recorder_leaves_a_readable_file(tmp_path):
     run = Run(tmp_path, "paper-platoon", "sim.duration=60", "sim.mode=\"realtime\"")
     pid = wait_for(lambda: run.child_pid("record"), timeout=30)
     assert pid
+    assert run.wait_started()
     wait_for(lambda: run.mcap.exists() and run.mcap.stat().st_size > 20000, timeout=30)
     time.sleep(2.5)
     import os
@@ -182,7 +184,8 @@ def test_ctrl_c_leaves_no_process_and_a_complete_recording(tmp_path):
     wait_for(lambda: len(run.children()) == 5, timeout=30)
     children = run.children()
     assert len(children) == 5
-    time.sleep(2.0)
+    assert run.wait_started()
+    time.sleep(1.5)
     run.proc.send_signal(signal.SIGINT)
     code, _, err = run.wait(timeout=60)
     assert code == 130, err
