@@ -65,7 +65,9 @@ class Coordinator:
         self.stopping = False
         k = node.keys
         self._queryable = node.session.declare_queryable(k.config, self.on_query)
-        node.subscribe(k.clock, Clock, self.on_clock)
+        # the clock ticks every step but the coordinator only needs the newest tick a few
+        # times a second: a ring of one, polled, costs no Python wake-up per step
+        self._clock_sub = node.session.declare_subscriber(k.clock, zenoh.handlers.RingChannel(1))
         node.subscribe(k.events, Event, self.on_event)
         if live_summary:
             node.subscribe(k.truth, Truth, self.on_truth)
@@ -87,6 +89,17 @@ class Coordinator:
             else:
                 self.alive.add(name)
         self.changed.set()
+
+    def poll_clock(self) -> None:
+        sample = self._clock_sub.try_recv()
+        if sample is None:
+            return
+        try:
+            msg = codec.decode(sample.payload.to_bytes(), Clock)
+        except codec.Rejected as exc:
+            self.node.reject(str(sample.key_expr), str(exc))
+            return
+        self.on_clock(msg, str(sample.key_expr))
 
     def on_clock(self, msg: Clock, key: str) -> None:
         with self.lock:
@@ -143,7 +156,7 @@ class Coordinator:
         self.pub_control.put(codec.encode(Control(command=command, t=self.t)))
 
     def close(self) -> None:
-        for entity in (self._queryable, self._alive_sub):
+        for entity in (self._queryable, self._alive_sub, self._clock_sub):
             try:
                 entity.undeclare()
             except Exception:
@@ -250,6 +263,7 @@ def run(args) -> int:
         with _progress(console, args.quiet) as progress:
             task = progress.add_task("run", total=steps, simt="")
             while not stop and not coord.complete.wait(0.1):
+                coord.poll_clock()
                 with coord.lock:
                     step, t = coord.step, coord.t
                 progress.update(task, completed=step, simt=f"t={t:6.2f}/{sc.sim.duration:g} s")
