@@ -25,6 +25,7 @@ ENV_NAMESPACE = "PLATOON_NAMESPACE"
 ENV_MODE = "PLATOON_ZENOH_MODE"
 ENV_CONFIG = "PLATOON_ZENOH_CONFIG"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+CLIENT_CONNECT_TIMEOUT_MS = 60000
 
 
 def _split_env(name: str) -> list[str]:
@@ -87,6 +88,10 @@ class BusOptions:
             conf.insert_json5("listen/endpoints", json.dumps(self.listen))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+            if self.mode == "client":
+                # a client gives up at once by default; containers start in any order, so
+                # wait for the router as long as we would wait for the scenario
+                conf.insert_json5("connect/timeout_ms", str(CLIENT_CONNECT_TIMEOUT_MS))
         return conf
 
 

@@ -90,3 +90,28 @@ def test_compose_topology_runs_against_a_router(tmp_path):
                     p.kill()
         for f in logs.values():
             f.close()
+
+
+@pytest.mark.integration
+def test_a_client_started_before_its_router_waits_for_it(tmp_path):
+    """docker-compose starts containers in any order: a client must not give up at once."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    env = dict(os.environ, PYTHONUNBUFFERED="1", PLATOON_ZENOH_MODE="client", PLATOON_ZENOH_CONNECT=endpoint)
+    rec = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "record", "--out", str(tmp_path / "r.mcap"),
+                            "--no-config"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                           text=True)
+    router = None
+    try:
+        import time
+        time.sleep(2.0)
+        assert rec.poll() is None, f"the recorder gave up before the router was up: {rec.stdout.read()}"
+        router = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "router", "--listen", endpoint],
+                                  cwd=ROOT, stdout=subprocess.DEVNULL)
+        assert wait_for(lambda: (tmp_path / "r.mcap").exists(), timeout=30)
+    finally:
+        for p in (rec, router):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                p.wait(10)
+    assert rec.returncode == 0
