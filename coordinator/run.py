@@ -59,7 +59,7 @@ class Coordinator:
         self.complete = threading.Event()
         self.changed = threading.Event()
         self.rejects_printed = 0
-        self.failures: list[str] = []
+        self.crashed_services: list[str] = []  # world / recorder processes that died mid-run
         self.started_at = time.monotonic()
         self.run_wall_s = 0.0
         self.stopping = False
@@ -133,8 +133,6 @@ class Coordinator:
             self.rejects_printed += 1
             if self.rejects_printed > MAX_PRINTED_REJECTS:
                 return
-        if msg.kind == "robot_failed":
-            self.failures.append(msg.message)
         if msg.kind == "run_aborted":
             self.complete.set()
         if msg.level in ("warning", "error"):
@@ -276,8 +274,8 @@ def run(args) -> int:
                                    robot=rid, step=step)
                 if launcher:
                     for c in launcher.exited():
-                        if c.role in ("world", "record") and c.name not in coord.failures:
-                            coord.failures.append(c.name)
+                        if c.role in ("world", "record") and c.name not in coord.crashed_services:
+                            coord.crashed_services.append(c.name)
                             console.print(f"[red]error[/] the {c.name} process exited "
                                           f"(status {c.proc.returncode}); its log ends:\n{c.tail()}")
                             stop.set()
@@ -337,9 +335,9 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
     if interrupted:
         console.print("[yellow]interrupted[/]: the run was stopped before the end")
         return 130
-    if summary.any_failed or coord.failures or crashed:
+    if summary.any_failed or coord.crashed_services or crashed:
         names = sorted({f"robot {r.id}" for r in summary.robots.values() if r.failed} |
-                       {c for c in coord.failures if not c.startswith("robot")})
+                       set(coord.crashed_services))
         console.print(f"[red]failed components[/]: {', '.join(names) or 'see the log above'}")
         return 1
     return 0
