@@ -110,3 +110,18 @@ def test_params_json(capsys):
     assert main(["params", "--json", "--set", "limiter.safety=0.8"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["derived"]["tau_limit"] == pytest.approx(0.8 * out["derived"]["tau_max"])
+
+
+def test_robot_side_motor_model_matches_the_worlds():
+    """The robot's estimator and the world must agree on what the motor delivers."""
+    import numpy as np
+
+    from world.motor import envelope_torque
+
+    p = RobotParams()
+    rng = np.random.default_rng(4)
+    tau = rng.uniform(-0.3, 0.3, 500)
+    rate = rng.uniform(-45, 45, 500)
+    world = envelope_torque(tau, rate, p.motor_peak_torque, p.motor_stall_torque, p.motor_no_load_speed)
+    robot = [p.motor_torque(t, w) for t, w in zip(tau, rate)]
+    assert np.allclose(world, robot, rtol=0, atol=1e-15)
