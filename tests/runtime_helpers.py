@@ -9,7 +9,7 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from tests.conftest import ROOT, free_port, platoon_cmd
+from tests.conftest import ROOT, free_port, platoon_cmd, wait_for, wait_liveliness
 
 
 class Run:
@@ -48,9 +48,7 @@ class Run:
 
         session = zenoh.open(BusOptions(connect=[self.endpoint]).zenoh_config())
         try:
-            key = f"{self.namespace}/alive/coordinator/0"
-            return bool(wait_for(lambda: any(r.ok for r in session.liveliness().get(key, timeout=0.2)),
-                                 timeout=timeout))
+            return wait_liveliness(session, f"{self.namespace}/alive/coordinator/0", timeout)
         finally:
             session.close()
 
@@ -78,15 +76,6 @@ class Run:
                 return pid
         return None
 
-
-def wait_for(predicate, timeout: float, interval: float = 0.05):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    return predicate()
 
 
 def read_mcap(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:

@@ -8,25 +8,13 @@ import os
 import socket
 import subprocess
 import sys
-import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+import zenoh
 
-import zenoh  # noqa: E402
-
-from protocol.bus import BusOptions  # noqa: E402
+from protocol.bus import BusOptions
+from tests.conftest import ROOT, free_port, wait_for, wait_liveliness  # noqa: F401 (re-exported)
 
 PYTHON = sys.executable
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nobody listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def endpoint(port: int) -> str:
@@ -57,20 +45,6 @@ def run_module(module: str, *args: str, timeout: float = 15.0) -> subprocess.Com
                           capture_output=True, text=True, timeout=timeout)
 
 
-def wait_for(predicate, timeout: float, interval: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(interval)
-    return predicate()
-
-
-def wait_liveliness(session: zenoh.Session, key: str, timeout: float = 10.0) -> bool:
-    """True once a liveliness token matching `key` is visible from `session`."""
-    def present() -> bool:
-        return any(r.ok is not None for r in session.liveliness().get(key, timeout=0.5))
-    return wait_for(present, timeout, interval=0.05)
 
 
 # ---------------------------------------------------------------- a tiny JSON Schema checker
