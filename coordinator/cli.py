@@ -73,8 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from recorder import replay as replay_mod
     p = sub.add_parser("replay", help="republish a recording on zenoh with its original timing")
+    add_bus_args(p)  # first: replay's add_arguments then makes --namespace default to the file's
     replay_mod.add_arguments(p)
-    add_bus_args(p)
     p.set_defaults(func=replay_mod.run)
 
     from recorder import info as info_mod

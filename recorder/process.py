@@ -317,17 +317,3 @@ def run(args: argparse.Namespace) -> int:
     else:
         log("recorder: 0 rejected messages")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (`python -m recorder.process`), with the zenoh options."""
-    from protocol.bus import add_bus_args
-
-    parser = argparse.ArgumentParser(prog="platoon record", description="record the bus to MCAP")
-    add_arguments(parser)
-    add_bus_args(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -62,20 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _requested_namespace(args: argparse.Namespace) -> str | None:
-    """The namespace asked for with --namespace / PLATOON_NAMESPACE, None when not asked.
-
-    add_arguments sets the bus option's default to None when add_bus_args came first; when
-    it came after, its default ("platoon") is indistinguishable from an explicit value, so
-    the command line is looked at.
-    """
-    ns = getattr(args, "namespace", None)
-    if not ns:
-        return None
-    if os.environ.get(ENV_NAMESPACE):
-        return ns
-    if any(a == "--namespace" or a.startswith("--namespace=") for a in sys.argv[1:]):
-        return ns
-    return None
+    """The namespace asked for with --namespace / PLATOON_NAMESPACE, None when not asked
+    (add_arguments, called after add_bus_args, makes the option's default None)."""
+    return getattr(args, "namespace", None) or None
 
 
 def _matcher(globs: list[str] | None, namespace: str | None):
@@ -208,16 +197,3 @@ def run(args: argparse.Namespace) -> int:
                   + (f", namespace {escape(source_ns or '?')} -> {escape(target_ns)}"
                      if target_ns and target_ns != source_ns else ""))
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    from protocol.bus import add_bus_args
-
-    parser = argparse.ArgumentParser(prog="platoon replay", description="republish a recording on zenoh")
-    add_bus_args(parser)
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -78,7 +78,7 @@ def listener():
 
 
 def replay(listener, recording, *args):
-    return run_module("recorder.replay", str(recording), "--connect", listener.ep, "--wait", "5", "--quiet", *args)
+    return run_module("coordinator.cli", "replay", str(recording), "--connect", listener.ep, "--wait", "5", "--quiet", *args)
 
 
 def test_replay_same_messages_same_order(listener, recording):
