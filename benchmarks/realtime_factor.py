@@ -1,12 +1,17 @@
-"""Control steps per second of the distributed lockstep run, against the zenoh round trip.
+"""Steps per second of the distributed lockstep run, against zenoh's own floor, same sitting.
 
-For N = 1, 3, 10, 30 robots, with and without the recorder, runs `platoon run` (real
-processes, loopback) and prints one JSON object per line:
-  {"robots", "recorded", "steps_per_s", "realtime_factor", "rtt_s", "period_over_rtt", "cpu_s"}
-`cpu_s` is the CPU time of all the run's processes together (start-up included: numba
-compiles the physics kernel in each world, ~3 s). `rtt_s` is the median zenoh
-publish->echo round trip between two processes, measured in
-the same run just before each measurement, so the ratio means something on a noisy machine.
+For each N (default 1, 3, 10, 30; `--robots 100` for more) it measures, back to back:
+the bare and the platoon floor for N robots (benchmarks/floor.py: the run's process shape
+with no simulation work), then `platoon run paper-platoon --set robots.count=N`
+unrecorded and recorded (real processes, loopback). One JSON object per line:
+
+  robots, recorded, steps_per_s, floor_steps_per_s (platoon floor), bare_floor_steps_per_s,
+  ratio (steps_per_s / floor_steps_per_s), realtime_factor (at 100 Hz), cpu_s_per_step
+  (CPU of every process of the run while stepping, per step), startup_s (command to first
+  step), cpu_s (whole run, start-up included)
+
+Only ratios taken in one sitting mean anything on a shared machine: the floors are
+measured right before the runs they are compared with.
 """
 from __future__ import annotations
 
@@ -14,30 +19,16 @@ import argparse
 import json
 import resource
 import socket
-import statistics
 import subprocess
 import sys
 import tempfile
-import textwrap
-import threading
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-ECHO = textwrap.dedent("""
-    import sys, time, zenoh
-    from protocol.bus import BusOptions, StopFlag
-    stop = StopFlag()
-    s = zenoh.open(BusOptions(connect=[sys.argv[1]]).zenoh_config())
-    pub = s.declare_publisher("bench/pong")
-    sub = s.declare_subscriber("bench/ping", lambda sample: pub.put(sample.payload.to_bytes()))
-    print("ready", flush=True)
-    while not stop.wait(0.1):
-        pass
-    sub.undeclare(); pub.undeclare(); s.close()
-""")
+from benchmarks.floor import floor_steps_per_s  # noqa: E402
 
 
 def free_port() -> int:
@@ -46,68 +37,50 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def zenoh_rtt(rounds: int = 300) -> float:
-    import zenoh
-
-    from protocol.bus import BusOptions
-
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    session = zenoh.open(BusOptions(listen=[ep]).zenoh_config())
-    echo = subprocess.Popen([sys.executable, "-c", ECHO, ep], cwd=ROOT, stdout=subprocess.PIPE, text=True)
-    try:
-        echo.stdout.readline()
-        got = threading.Event()
-        sub = session.declare_subscriber("bench/pong", lambda s: got.set())
-        pub = session.declare_publisher("bench/ping")
-        time.sleep(0.5)
-        samples = []
-        for i in range(rounds):
-            got.clear()
-            t0 = time.perf_counter()
-            pub.put(b"x" * 64)
-            if got.wait(1.0):
-                samples.append(time.perf_counter() - t0)
-        sub.undeclare()
-        pub.undeclare()
-        return statistics.median(samples[rounds // 10:]) if samples else float("nan")
-    finally:
-        echo.terminate()
-        echo.wait(5)
-        session.close()
-
-
-def run_once(robots: int, recorded: bool, duration: float) -> dict:
+def run_once(robots: int, recorded: bool, duration: float, scenario: str, extra: list[str]) -> dict:
     port = free_port()
     with tempfile.TemporaryDirectory() as tmp:
-        args = [sys.executable, "-m", "coordinator.cli", "run", "paper-platoon", "--quiet", "--json",
+        args = [sys.executable, "-m", "coordinator.cli", "run", scenario, "--quiet", "--json",
                 "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", f"{tmp}/logs",
-                "--set", f"robots.count={robots}", "--set", "robots.start=[]",
-                "--set", f"sim.duration={duration}", "--namespace", f"bench{port}"]
+                "--set", f"robots.count={robots}", "--set", f"sim.duration={duration}",
+                "--namespace", f"bench{port}", *extra]
         args += ["--record", f"{tmp}/b.mcap"] if recorded else ["--no-record"]
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        out = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        t0 = time.monotonic()
+        out = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=1200)
+        wall = time.monotonic() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    result = json.loads([line for line in out.stdout.splitlines() if line.startswith("{")][-1])
-    # the coordinator waits for its children, so their CPU time is in its RUSAGE_CHILDREN
+    lines = [line for line in out.stdout.splitlines() if line.startswith("{")]
+    if not lines:
+        raise RuntimeError(f"platoon run failed ({out.returncode}): {out.stderr[-2000:]}")
+    result = json.loads(lines[-1])
     result["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    result["wall_s"] = wall
     return result
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--robots", type=int, nargs="*", default=[1, 3, 10, 30])
-    ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run")
+    ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run (default 5)")
+    ap.add_argument("--scenario", default="paper-platoon")
+    ap.add_argument("--only-recorded", action="store_true", help="skip the unrecorded runs")
+    ap.add_argument("--extra", action="append", default=[], help="extra argument for platoon run (repeatable)")
     args = ap.parse_args()
     for n in args.robots:
-        for recorded in (False, True):
-            rtt = zenoh_rtt()
-            res = run_once(n, recorded, args.duration)
+        bare = floor_steps_per_s(n, platoon=False)
+        floor = floor_steps_per_s(n, platoon=True)
+        for recorded in ((True,) if args.only_recorded else (False, True)):
+            res = run_once(n, recorded, args.duration, args.scenario, args.extra)
             steps_per_s = res["steps"] / res["run_wall_s"]
-            period = 1.0 / steps_per_s
-            print(json.dumps({"robots": n, "recorded": recorded, "steps_per_s": round(steps_per_s, 1),
-                              "realtime_factor": round(steps_per_s * 0.01, 2), "rtt_s": rtt,
-                              "period_over_rtt": round(period / rtt, 2),
-                              "cpu_s": round(res["cpu_s"], 2)}), flush=True)
+            run_cpu = res.get("run_cpu_s")
+            print(json.dumps({
+                "robots": n, "recorded": recorded, "steps_per_s": round(steps_per_s, 1),
+                "floor_steps_per_s": round(floor, 1), "bare_floor_steps_per_s": round(bare, 1),
+                "ratio": round(steps_per_s / floor, 3), "realtime_factor": round(steps_per_s * 0.01, 2),
+                "cpu_s_per_step": round(run_cpu / res["steps"], 5) if run_cpu is not None else None,
+                "startup_s": res.get("startup_s"), "cpu_s": round(res["cpu_s"], 2),
+                "wall_s": round(res["wall_s"], 2)}), flush=True)
 
 
 if __name__ == "__main__":

@@ -31,6 +31,23 @@ def _set_args(p: argparse.ArgumentParser) -> None:
                         "values are TOML: numbers, true/false, [arrays], \"strings\")")
 
 
+#: sub-commands started once per process of a run: their parser is built alone, so a
+#: robot or the world does not import the recorder, rich or mcap just to read its flags
+PROCESS_ROLES = ("world", "robot")
+
+
+def _role_parser(role: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=f"platoon {role}")
+    if role == "robot":
+        parser.add_argument("--id", type=int, required=True, help="robot id, 1 (leader) to N")
+        parser.set_defaults(func=lambda a: __import__("robot_agent.process", fromlist=["run"]).run(a))
+    else:
+        parser.set_defaults(func=lambda a: __import__("world.process", fromlist=["run"]).run(a))
+    add_bus_args(parser)
+    parser.set_defaults(command=role)
+    return parser
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="platoon", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
@@ -112,8 +129,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from protocol.scenario import ScenarioError
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    fast = argv and argv[0] in PROCESS_ROLES and not any(a in ("-h", "--help") for a in argv)
+    parser = _role_parser(argv[0]) if fast else build_parser()
+    args = parser.parse_args(argv[1:] if fast else argv)
     try:
         code = args.func(args)
     except (UserError, ScenarioError, FileNotFoundError) as exc:

@@ -19,10 +19,12 @@ import zenoh
 
 from protocol import codec, scenario as scenario_mod
 from protocol.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
-from protocol.messages import CameraPoses, Clock, Control, Event, Pose, Status, Truth
+from protocol.limits import RunLimits
+from protocol.messages import CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
 from recorder.summary import RunSummary, results_table
 
 MAX_PRINTED_REJECTS = 5
+_T0 = time.monotonic()
 
 
 def add_arguments(p) -> None:
@@ -40,10 +42,13 @@ def add_arguments(p) -> None:
 
 
 class Coordinator:
-    """The live side of a run. With `live_summary` it decodes every truth, pose, status
-    and camera message for the final table; when a local recording will exist it does
-    not (each delivery costs the 2-core machine ~0.1 ms) and the table is read from the
-    finished file instead, with the same code as `platoon report`."""
+    """The live side of a run: serves the config, gates the start, follows progress.
+
+    No per-step work: progress comes from `sim/clock` (a few ticks per simulated second,
+    polled from a ring of one), the end from `world/summary`. With `live_summary` (no
+    local recording to read the table from) it also decodes truth, states and camera
+    frames for the final table, in batches from zenoh's queue rather than one wake-up per
+    message."""
 
     def __init__(self, node: Node, sc, console, quiet: bool, live_summary: bool = True):
         self.node = node
@@ -52,10 +57,12 @@ class Coordinator:
         self.quiet = quiet
         self.config_json = scenario_mod.to_json(sc)
         self.summary = RunSummary.for_scenario(sc)
+        self.limits = RunLimits.from_scenario(sc)
         self.lock = threading.Lock()
         self.alive: set[str] = set()
         self.step = 0
         self.t = 0.0
+        self.world_summary: WorldSummary | None = None
         self.complete = threading.Event()
         self.changed = threading.Event()
         self.rejects_printed = 0
@@ -63,31 +70,35 @@ class Coordinator:
         self.started_at = time.monotonic()
         self.run_wall_s = 0.0
         self.stopping = False
+        self.startup_s: float | None = None
+        self.cpu_at_start = 0.0
+        self.run_cpu_s: float | None = None
+        self.ready_token = None
+        self.rejected: dict[str, dict[str, int]] = {}  # source -> key -> messages it rejected
         k = node.keys
         self._queryable = node.session.declare_queryable(k.config, self.on_query)
-        # the clock ticks every step but the coordinator only needs the newest tick a few
-        # times a second: a ring of one, polled, costs no Python wake-up per step
         self._clock_sub = node.session.declare_subscriber(k.clock, zenoh.handlers.RingChannel(1))
-        node.subscribe(k.events, Event, self.on_event)
+        node.subscribe(k.events, Event, self.on_event, limits=self.limits)
+        node.subscribe(k.summary, WorldSummary, self.on_world_summary, limits=self.limits)
         if live_summary:
-            node.subscribe(k.truth, Truth, self.on_truth)
-            node.subscribe(f"{k.ns}/robot/*/pose", Pose, self.on_pose)
-            node.subscribe(f"{k.ns}/robot/*/status", Status, self.on_status)
-            node.subscribe(k.camera, CameraPoses, self.on_camera)
-        self._alive_sub = node.session.liveliness().declare_subscriber(k.ready_all, self.on_alive, history=True)
+            self._types = {k.truth: Truth, k.camera: CameraPoses}
+            node.subscribe_batched(k.truth, self.on_batch)
+            node.subscribe_batched(k.state("*"), self.on_batch)
+            node.subscribe_batched(k.camera, self.on_batch)
+        node.watch(k.ready_all, self.on_ready)
         self.pub_control = node.publisher(k.control)
 
     # ------------------------------------------------------------------ bus handlers
     def on_query(self, query: zenoh.Query) -> None:
         query.reply(self.node.keys.config, self.config_json)
 
-    def on_alive(self, sample: zenoh.Sample) -> None:
-        name = str(sample.key_expr)[len(self.node.keys.ns) + len("/ready/"):]
+    def on_ready(self, key: str, alive: bool) -> None:
+        name = key[len(self.node.keys.ns) + len("/ready/"):]
         with self.lock:
-            if sample.kind == zenoh.SampleKind.DELETE:
-                self.alive.discard(name)
-            else:
+            if alive:
                 self.alive.add(name)
+            else:
+                self.alive.discard(name)
         self.changed.set()
 
     def poll_clock(self) -> None:
@@ -99,36 +110,55 @@ class Coordinator:
         except codec.Rejected as exc:
             self.node.reject(str(sample.key_expr), str(exc))
             return
-        self.on_clock(msg, str(sample.key_expr))
-
-    def on_clock(self, msg: Clock, key: str) -> None:
+        why = self.limits.check(msg)
+        if why is not None:
+            self.node.reject(str(sample.key_expr), why)
+            return
         with self.lock:
             self.step, self.t = msg.step, msg.t
         if msg.step >= self.sc.sim.steps:
             self.complete.set()
         self.changed.set()
 
-    def on_truth(self, msg: Truth, key: str) -> None:
+    def on_world_summary(self, msg: WorldSummary, key: str) -> None:
         with self.lock:
-            self.summary.on_truth(msg)
+            self.world_summary = msg
+            self.step, self.t = msg.step, msg.t
+        if msg.complete:
+            self.complete.set()
 
-    def on_pose(self, msg: Pose, key: str) -> None:
-        with self.lock:
-            self.summary.on_pose(self.node.keys.robot_id(key), msg)
-
-    def on_status(self, msg: Status, key: str) -> None:
-        with self.lock:
-            self.summary.on_status(self.node.keys.robot_id(key), msg)
-
-    def on_camera(self, msg: CameraPoses, key: str) -> None:
-        with self.lock:
-            self.summary.on_camera(msg)
+    def on_batch(self, batch: list) -> None:
+        """Truth, states and camera frames for the live table (no recording to read it from)."""
+        keys = self.node.keys
+        for key, data, _wall in batch:
+            kind = self._types.get(key, State)
+            try:
+                msg = codec.decode(data, kind)
+            except codec.Rejected as exc:
+                self.node.reject(key, str(exc))
+                continue
+            why = self.limits.check(msg)
+            if why is not None:
+                self.node.reject(key, why)
+                continue
+            with self.lock:
+                if kind is Truth:
+                    self.summary.on_truth(msg)
+                elif kind is CameraPoses:
+                    self.summary.on_camera(msg)
+                else:
+                    rid = keys.robot_id(key)
+                    self.summary.on_pose(rid, msg.pose())
+                    self.summary.on_status(rid, msg.status())
 
     def on_event(self, msg: Event, key: str) -> None:
         if msg.kind == "robot_failed" and self.stopping:
             return  # robots leaving after our stop are not failures
         with self.lock:
             self.summary.on_event(msg.kind, msg.robot)
+            if msg.kind == "rejected_totals":
+                self.rejected[msg.source] = dict(msg.counts)
+                return
         if msg.kind == "rejected_message":
             self.rejects_printed += 1
             if self.rejects_printed > MAX_PRINTED_REJECTS:
@@ -154,7 +184,7 @@ class Coordinator:
         self.pub_control.put(codec.encode(Control(command=command, t=self.t)))
 
     def close(self) -> None:
-        for entity in (self._queryable, self._alive_sub, self._clock_sub):
+        for entity in (self._queryable, self._clock_sub, self.ready_token):
             try:
                 entity.undeclare()
             except Exception:
@@ -172,9 +202,34 @@ def _child_bus_args(opts: BusOptions) -> list[str]:
     return args
 
 
+def process_age() -> float:
+    """Seconds since this process was started (the command's start, for `startup_s`)."""
+    import os
+    try:
+        ticks = int(open("/proc/self/stat").read().rsplit(")", 1)[1].split()[19])
+        uptime = float(open("/proc/uptime").read().split()[0])
+        return max(0.0, uptime - ticks / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return time.monotonic() - _T0
+
+
+def cpu_seconds(launcher) -> float:
+    """CPU seconds used so far by this process and every child it launched (from /proc)."""
+    import os
+    tck = os.sysconf("SC_CLK_TCK")
+    total = sum(os.times()[:2])
+    for c in (launcher.children if launcher else []):
+        try:
+            fields = open(f"/proc/{c.proc.pid}/stat").read().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / tck
+        except (OSError, ValueError, IndexError):
+            pass
+    return total
+
+
 def _wait_for_processes(coord: Coordinator, launcher, expected, stop, timeout: float, console) -> None:
     deadline = time.monotonic() + timeout
-    with console.status("waiting for " + ", ".join(expected)) as status:
+    with console.status(f"waiting for {len(expected)} processes") as status:
         while not stop:
             missing = coord.missing(expected)
             if not missing:
@@ -188,7 +243,8 @@ def _wait_for_processes(coord: Coordinator, launcher, expected, stop, timeout: f
             if time.monotonic() > deadline:
                 raise RuntimeError(f"not every process came up within {timeout:.0f} s; still missing: "
                                    f"{', '.join(missing)}")
-            status.update("waiting for " + ", ".join(missing))
+            status.update("waiting for " + (", ".join(missing) if len(missing) <= 6
+                                            else f"{len(missing)} processes ({', '.join(missing[:4])}, ...)"))
             coord.changed.wait(0.2)
             coord.changed.clear()
 
@@ -228,6 +284,7 @@ def run(args) -> int:
                         "(is another run using the port? pick another with --listen)") from None
     from_file = record and not args.attach  # the table can be read from our own recording
     coord = Coordinator(node, sc, console, args.quiet, live_summary=not from_file)
+    node.announce()  # children watch this token: when it goes they stop (no orphans)
     launcher = None
     interrupted = False
     try:
@@ -252,9 +309,11 @@ def run(args) -> int:
         if stop:
             interrupted = True
             return 130
-        node.announce()
         coord.control("start")
         coord.started_at = time.monotonic()
+        coord.startup_s = process_age()
+        coord.cpu_at_start = cpu_seconds(launcher)
+        coord.ready_token = node.session.liveliness().declare_token(node.keys.ready("coordinator"))
         kills = sorted((f.t, f.robot) for f in sc.faults if f.kind == "kill")
         children = {c.name: c for c in (launcher.children if launcher else [])}
         steps = sc.sim.steps
@@ -281,6 +340,7 @@ def run(args) -> int:
                             stop.set()
             progress.update(task, completed=min(coord.step, steps))
         coord.run_wall_s = time.monotonic() - coord.started_at
+        coord.run_cpu_s = cpu_seconds(launcher) - coord.cpu_at_start
         interrupted = bool(stop) and not coord.complete.is_set()
     finally:
         coord.control("stop")
@@ -308,18 +368,50 @@ def _summary_from_file(coord, record_path: Path, console):
     return summary
 
 
+def _completeness(record_path: Path) -> dict | None:
+    """What the recorder found missing (metadata `completeness`), or None without it."""
+    from recorder.reader import RecordingError, read_metadata
+
+    try:
+        md = read_metadata(record_path).get("completeness")
+    except RecordingError:
+        return None
+    if not md:
+        return None
+    out = {}
+    for k, v in md.items():
+        try:
+            out[k] = json.loads(v)
+        except ValueError:
+            out[k] = v
+    return out
+
+
 def _finish(args, sc, coord, launcher, record, record_path, interrupted, console) -> int:
+    from protocol.keys import CONTRACT_VERSION
+
     summary = coord.summary
+    completeness = None
     if record and not args.attach:
         summary = _summary_from_file(coord, record_path, console)
+        completeness = _completeness(record_path)
     crashed = [c for c in (launcher.children if launcher else [])
                if c.proc.returncode not in (0, None) and not (c.role == "robot" and summary.robots[c.rid].failed)]
     for c in crashed:
         if c.role == "robot":
             summary.robots[c.rid].failed = True
+    ws = coord.world_summary
+    deadline_misses = ws.deadline_misses if ws is not None else None
+    missing = completeness.get("missing", {}) if completeness else {}
+    if completeness and completeness.get("rejected_by_key"):
+        coord.rejected.setdefault("recorder", completeness["rejected_by_key"])
     if args.json:
-        print(json.dumps({"scenario": sc.name, "complete": coord.complete.is_set() and not interrupted,
-                          "steps": coord.step, "run_wall_s": coord.run_wall_s,
+        print(json.dumps({"scenario": sc.name, "contract_version": CONTRACT_VERSION,
+                          "complete": coord.complete.is_set() and not interrupted,
+                          "steps": coord.step, "run_wall_s": coord.run_wall_s, "run_cpu_s": coord.run_cpu_s,
+                          "startup_s": coord.startup_s, "deadline_misses": deadline_misses,
+                          "deadline_misses_by_robot": ws.deadline_misses_by_robot if ws is not None else None,
+                          "missing": missing, "rejected": coord.rejected,
                           "robots": summary.rows(), "events": summary.events,
                           "recording": str(record_path) if record else None}, default=float))
     else:
@@ -327,17 +419,27 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
         out = Console(width=None if sys.stdout.isatty() else 140)
         out.print(results_table(summary, f"{sc.name}: final positions at t = {summary.last_t:.2f} s "
                                          f"(limiter {'on' if sc.limiter.enabled else 'off'})"))
-        rejected = summary.events.get("rejected_message", 0)
-        if rejected:
-            out.print(f"rejected messages: {rejected} (see NS/events in the recording)")
+        for source, counts in sorted(coord.rejected.items()):
+            out.print(f"rejected by {source}: {sum(counts.values())} ("
+                      + ", ".join(f"{k} {n}" for k, n in sorted(counts.items())) + ")")
+        if deadline_misses:
+            worst = max(range(len(ws.deadline_misses_by_robot)), key=lambda i: ws.deadline_misses_by_robot[i])
+            out.print(f"[yellow]real time could not keep up[/]: {deadline_misses} robot-steps missed their "
+                      f"deadline ({100.0 * deadline_misses / max(1, ws.step * sc.robots.count):.1f} %; "
+                      f"worst robot {worst + 1}: {ws.deadline_misses_by_robot[worst]})")
+        if missing:
+            out.print("[yellow]recording is missing messages[/]: "
+                      + ", ".join(f"{k} {n}" for k, n in sorted(missing.items())))
         if record:
             out.print("recording: made by the attached recorder" if args.attach else f"recording: {record_path}")
+    if coord.crashed_services:
+        console.print(f"[red]failed components[/]: {', '.join(coord.crashed_services)}")
+        return 1
     if interrupted:
         console.print("[yellow]interrupted[/]: the run was stopped before the end")
         return 130
-    if summary.any_failed or coord.crashed_services or crashed:
-        names = sorted({f"robot {r.id}" for r in summary.robots.values() if r.failed} |
-                       set(coord.crashed_services))
+    if summary.any_failed or crashed:
+        names = sorted({f"robot {r.id}" for r in summary.robots.values() if r.failed})
         console.print(f"[red]failed components[/]: {', '.join(names) or 'see the log above'}")
         return 1
     return 0

@@ -26,6 +26,9 @@ ENV_MODE = "PLATOON_ZENOH_MODE"
 ENV_CONFIG = "PLATOON_ZENOH_CONFIG"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 CLIENT_CONNECT_TIMEOUT_MS = 60000
+REJECT_EVENTS_PER_KEY = 5  # rejected messages reported one by one per key; the rest only counted
+# publisher `express` (skip zenoh's batching queue); measured in docs/runtime.md
+EXPRESS = os.environ.get("PLATOON_ZENOH_EXPRESS", "1") == "1"
 
 
 def _split_env(name: str) -> list[str]:
@@ -117,6 +120,51 @@ class StopFlag:
         return self.event.wait(timeout)
 
 
+class BatchSubscriber:
+    """A subscriber whose samples wait in zenoh's queue and are handed over in batches."""
+
+    def __init__(self, session, key: str, on_batch: Callable[[list], None], interval: float, capacity: int):
+        self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._on_batch = on_batch
+        self._interval = interval
+        self._stop = threading.Event()
+        self.errors = 0
+        self._thread = threading.Thread(target=self._loop, name=f"batch {key}", daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> list:
+        out = []
+        while True:
+            sample = self._sub.try_recv()
+            if sample is None:
+                return out
+            out.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    def _loop(self) -> None:
+        while True:
+            stopping = self._stop.wait(self._interval)
+            batch = self._drain()
+            if batch:
+                try:
+                    self._on_batch(batch)
+                except Exception as exc:  # never let the batch thread die silently
+                    self.errors += 1
+                    if self.errors <= 3:
+                        print(f"error handling {len(batch)} message(s): {exc}", flush=True)
+            if stopping:
+                return
+
+    def flush(self) -> None:
+        """Stop, hand over everything still queued, then stop receiving."""
+        if not self._stop.is_set():
+            self._stop.set()
+            self._thread.join(30)
+
+    def undeclare(self) -> None:
+        self.flush()
+        self._sub.undeclare()
+
+
 class Node:
     """A process's presence on the bus: session, liveliness token, events, rejects.
 
@@ -183,11 +231,37 @@ class Node:
         return [n for n in want if n not in seen]
 
     def publisher(self, key: str):
-        pub = self.session.declare_publisher(key)
+        """A publisher that blocks rather than drops when the link is congested (no silent loss)."""
+        pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                             express=EXPRESS)
         self._declared.append(pub)
         return pub
 
-    def subscribe(self, key: str, kind, handler: Callable, raw: bool = False, direct: bool = True):
+    def watch(self, key: str, on_change: Callable[[str, bool], None], history: bool = True):
+        """Follow liveliness tokens matching `key`: `on_change(token_key, alive)`."""
+
+        def callback(sample: zenoh.Sample) -> None:
+            on_change(str(sample.key_expr), sample.kind != zenoh.SampleKind.DELETE)
+
+        sub = self.session.liveliness().declare_subscriber(key, callback, history=history)
+        self._declared.append(sub)
+        return sub
+
+    def subscribe_batched(self, key: str, on_batch: Callable[[list], None], interval: float = 0.02,
+                          capacity: int = 1 << 20) -> "BatchSubscriber":
+        """Receive `key` into zenoh's own queue and hand it over in batches from one thread.
+
+        `on_batch([(key, payload, wall_ns), ...])` runs every `interval` wall seconds with
+        whatever arrived, so a process that sees every message of a run (the recorder)
+        takes one Python wake-up per batch instead of one per message. The queue blocks the
+        sender when full rather than dropping.
+        """
+        batch = BatchSubscriber(self.session, key, on_batch, interval, capacity)
+        self._declared.append(batch)
+        return batch
+
+    def subscribe(self, key: str, kind, handler: Callable, raw: bool = False, direct: bool = True,
+                  limits=None):
         """Subscribe with validation: `handler(msg, key)` only ever sees a valid message.
 
         `direct` (default) runs the handler on zenoh's own receiving thread instead of
@@ -208,6 +282,11 @@ class Node:
             except codec.Rejected as exc:
                 self.reject(keystr, str(exc))
                 return
+            if limits is not None:
+                why = limits.check(msg)
+                if why is not None:
+                    self.reject(keystr, f"{kind.__name__}: {why}")
+                    return
             handler(msg, keystr)
 
         sub = self.session.declare_subscriber(
@@ -216,15 +295,28 @@ class Node:
         return sub
 
     def reject(self, key: str, reason: str) -> None:
+        """Count a bad message; report the first few per key one by one (a flood stays cheap)."""
         with self._lock:
             self.rejected += 1
-            self.rejected_by_key[key] = self.rejected_by_key.get(key, 0) + 1
-        self.event("warning", "rejected_message", f"{self.source} rejected a message on {key}: {reason}",
-                   robot=Keys.robot_id(key) or 0)
+            n = self.rejected_by_key[key] = self.rejected_by_key.get(key, 0) + 1
+        if n <= REJECT_EVENTS_PER_KEY:
+            more = " (further ones on this key are only counted)" if n == REJECT_EVENTS_PER_KEY else ""
+            self.event("warning", "rejected_message",
+                       f"{self.source} rejected a message on {key}: {reason}{more}", robot=Keys.robot_id(key) or 0)
 
-    def event(self, level: str, kind: str, message: str, robot: int = 0, step: int = -1) -> None:
+    def report_rejected(self) -> None:
+        """One event with this process's rejected-message totals per key (called at the end)."""
+        with self._lock:
+            counts = dict(self.rejected_by_key)
+        if counts:
+            text = ", ".join(f"{k} {n}" for k, n in sorted(counts.items()))
+            self.event("warning", "rejected_totals", f"{self.source} rejected {sum(counts.values())} "
+                       f"message(s): {text}", counts=counts)
+
+    def event(self, level: str, kind: str, message: str, robot: int = 0, step: int = -1,
+              counts: dict[str, int] | None = None) -> None:
         ev = Event(t=float(self.sim_time), source=self.source, level=level, kind=kind, message=message,
-                   robot=robot, step=step)
+                   robot=robot, step=step, counts=counts or {})
         try:
             self._events_pub.put(codec.encode(ev))
         except Exception:  # session already closing: the event cannot be delivered

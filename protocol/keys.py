@@ -1,35 +1,136 @@
-"""Key expressions of the wire contract, built under a namespace."""
+"""The wire contract's channels in one registry, and key expressions built from it.
+
+`CHANNELS` is the single list of what crosses the bus: pattern, struct, who publishes,
+who subscribes, how often. The recorder's schemas, the decoders, `platoon schema` and
+docs/contract.md are all derived from it; shells build keys through `Keys`, never by hand.
+"""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+from protocol import messages as m
+
 DEFAULT_NAMESPACE = "platoon"
+CONTRACT_VERSION = 2
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One key expression of the contract (`{id}` stands for a robot id)."""
+
+    pattern: str  # relative to the namespace, e.g. "robot/{id}/state"
+    struct: type | None  # None: not a data channel (queryable, liveliness)
+    publisher: str
+    subscribers: str
+    rate: str
+    doc: str
+    versions: tuple[int, ...] = (1, 2)  # contract versions that use it
+
+    @property
+    def glob(self) -> str:
+        """The pattern with `{id}` as one wildcard segment (zenoh and matching)."""
+        return self.pattern.replace("{id}", "*")
+
+    @property
+    def current(self) -> bool:
+        return CONTRACT_VERSION in self.versions
+
+    def key(self, ns: str, rid: int | str | None = None) -> str:
+        rel = self.pattern.replace("{id}", str(rid)) if rid is not None else self.glob
+        return f"{ns}/{rel}"
+
+
+CHANNELS: tuple[Channel, ...] = (
+    Channel("config", None, "coordinator (queryable)", "every process, once at start-up", "on request",
+            "The resolved scenario as JSON; its `contract_version` says which contract the run speaks."),
+    Channel("sim/control", m.Control, "coordinator", "world, robots, recorder", "a few per run",
+            "start, pause, resume, stop."),
+    Channel("sim/clock", m.Clock, "world", "coordinator (progress), tools", "every 10th step and the last",
+            "Simulation progress. v1 published it every step; in v2 every step's time is in "
+            "`robot/{id}/sensors` and `world/truth`, so the clock is only for progress displays."),
+    Channel("robot/{id}/sensors", m.Sensors, "world", "robot {id}", "every step, per live robot",
+            "True wheel angles (the encoder model is the robot's). v2 adds the robot's own camera "
+            "fixes (`camera`) and the failed robots (`failed`), so a robot needs no other subscription "
+            "from the world."),
+    Channel("robot/{id}/state", m.State, "robot {id}", "world, its ring follower, recorder",
+            "every step it answers", "v2: the torque command (after the limiter), the encoder pose "
+            "estimate and the controller status in one message.", versions=(2,)),
+    Channel("robot/{id}/cmd", m.Cmd, "robot {id}", "world", "every step",
+            "v1 only: torque command (now part of `state`).", versions=(1,)),
+    Channel("robot/{id}/pose", m.Pose, "robot {id}", "ring follower, recorder", "every step",
+            "v1 only: encoder pose estimate (now part of `state`).", versions=(1,)),
+    Channel("robot/{id}/status", m.Status, "robot {id}", "recorder", "every step",
+            "v1 only: controller status (now part of `state`).", versions=(1,)),
+    Channel("world/truth", m.Truth, "world", "recorder, tools", "every step and the final state",
+            "The true state of every robot and wheel (forces, slip)."),
+    Channel("world/summary", m.WorldSummary, "world", "coordinator, recorder", "once, at the end",
+            "v2: steps done, deadline misses, messages published per channel, failed robots.",
+            versions=(2,)),
+    Channel("camera/poses", m.CameraPoses, "world", "recorder, tools", "camera rate (30 Hz)",
+            "Noisy overhead-camera poses of every robot. In v2 robots get their own fix in their "
+            "sensors instead."),
+    Channel("events", m.Event, "anyone", "coordinator, recorder", "rare",
+            "Faults, failures, rejected input, start and end of the run."),
+    Channel("alive/{role}/{id}", None, "every process (liveliness token)", "everyone", "while alive",
+            "role is world, robot, recorder, coordinator; id 0 except for robots."),
+    Channel("ready/{role}/{id}", None, "every process (liveliness token)", "coordinator", "from start-up",
+            "Declared once a process sees the alive token of every peer it talks to (start gate)."),
+)
+
+BY_PATTERN = {ch.pattern: ch for ch in CHANNELS}
+#: glob (relative to the namespace) -> struct of every data channel, any version.
+MESSAGE_TYPES: dict[str, type] = {ch.glob: ch.struct for ch in CHANNELS if ch.struct is not None}
+
+
+def _match(glob: str, rel: str) -> bool:
+    """Segment-wise match (`*` = exactly one segment)."""
+    p, r = glob.split("/"), rel.split("/")
+    return len(p) == len(r) and all(a == "*" or a == b for a, b in zip(p, r))
+
+
+def channel_for(rel: str) -> Channel | None:
+    """The channel a key (relative to the namespace) belongs to, in any contract version."""
+    for ch in CHANNELS:
+        if _match(ch.glob, rel):
+            return ch
+    return None
 
 
 class Keys:
-    """All key expressions for one namespace `ns` (DESIGN.md section 3)."""
+    """All key expressions for one namespace `ns`."""
 
     def __init__(self, ns: str = DEFAULT_NAMESPACE):
         self.ns = ns.strip("/")
-        self.clock = f"{self.ns}/sim/clock"
-        self.control = f"{self.ns}/sim/control"
-        self.config = f"{self.ns}/config"
-        self.events = f"{self.ns}/events"
-        self.truth = f"{self.ns}/world/truth"
-        self.camera = f"{self.ns}/camera/poses"
+        k = self.key
+        self.clock = k("sim/clock")
+        self.control = k("sim/control")
+        self.config = k("config")
+        self.events = k("events")
+        self.truth = k("world/truth")
+        self.summary = k("world/summary")
+        self.camera = k("camera/poses")
         self.all = f"{self.ns}/**"
         self.alive_all = f"{self.ns}/alive/**"
         self.ready_all = f"{self.ns}/ready/**"
 
+    def key(self, pattern: str, rid: int | str | None = None) -> str:
+        """The key of a registered channel; `rid` fills `{id}` (None: a wildcard)."""
+        return BY_PATTERN[pattern].key(self.ns, rid)
+
     def sensors(self, rid: int | str) -> str:
-        return f"{self.ns}/robot/{rid}/sensors"
+        return self.key("robot/{id}/sensors", rid)
+
+    def state(self, rid: int | str) -> str:
+        return self.key("robot/{id}/state", rid)
 
     def cmd(self, rid: int | str) -> str:
-        return f"{self.ns}/robot/{rid}/cmd"
+        return self.key("robot/{id}/cmd", rid)
 
     def pose(self, rid: int | str) -> str:
-        return f"{self.ns}/robot/{rid}/pose"
+        return self.key("robot/{id}/pose", rid)
 
     def status(self, rid: int | str) -> str:
-        return f"{self.ns}/robot/{rid}/status"
+        return self.key("robot/{id}/status", rid)
 
     def alive(self, role: str, rid: int | str = 0) -> str:
         return f"{self.ns}/alive/{role}/{rid}"
@@ -39,9 +140,16 @@ class Keys:
         return f"{self.ns}/ready/{role}/{rid}"
 
     def relative(self, key: str) -> str:
-        """The part of `key` after the namespace (e.g. `robot/2/pose`)."""
+        """The part of `key` after the namespace (e.g. `robot/2/state`)."""
         prefix = self.ns + "/"
         return key[len(prefix):] if key.startswith(prefix) else key
+
+    def message_type(self, key: str) -> type | None:
+        """The struct of a key under this namespace (any contract version), or None."""
+        if not key.startswith(self.ns + "/"):
+            return None
+        ch = channel_for(self.relative(key))
+        return ch.struct if ch is not None else None
 
     @staticmethod
     def robot_id(key: str) -> int | None:

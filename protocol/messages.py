@@ -1,7 +1,8 @@
-"""Message structs of the wire contract (DESIGN.md section 3).
+"""Message structs of the wire contract (docs/contract.md, generated from these structs).
 
-Field names are public: add fields freely, never rename. Every struct checks on decode
-that its numbers are finite, so a NaN or infinity never reaches the physics.
+Field names are public: add fields freely, never rename without a new contract version.
+Every struct checks on decode that its numbers are finite, so a NaN or infinity never
+reaches the physics; `protocol.limits` then checks that they make sense for the run.
 """
 from __future__ import annotations
 
@@ -31,12 +32,24 @@ class Clock(Message):
     t: float
 
 
+class CameraFix(Message):
+    """One robot's pose in one overhead-camera frame (v2: sent inside that robot's sensors)."""
+
+    frame: int
+    t_capture: float
+    x: float
+    y: float
+    phi: float
+
+
 class Sensors(Message):
     step: int
     t: float
     wheel_angle_r: float
     wheel_angle_l: float
     camera_frame: int = -1  # newest camera frame published before these sensors (lockstep ordering)
+    camera: list[CameraFix] = []  # v2: this robot's fixes from the frames published since the last sensors
+    failed: list[int] = []  # v2: robots the world currently counts as failed (a neighbour need not be waited for)
 
 
 class Cmd(Message):
@@ -74,6 +87,56 @@ class Status(Message):
     y_ref: float = 0.0
     phi_ref: float = 0.0
     neighbour_lost: bool = False
+
+
+class State(Message):
+    """v2: everything a robot says in one step: its command, its pose estimate, its status.
+
+    Replaces v1's separate `cmd`, `pose` and `status` messages (one delivery instead of
+    three per subscriber); `cmd()`, `pose()` and `status()` give the v1 views back.
+    """
+
+    step: int
+    t: float
+    tau_r: float
+    tau_l: float
+    x: float
+    y: float
+    phi: float
+    v: float
+    omega: float
+    tau_r_raw: float
+    tau_l_raw: float
+    tau_limit: float
+    saturated_r: bool
+    saturated_l: bool
+    encoder_r: int
+    encoder_l: int
+    x_e: float
+    y_e: float
+    phi_e: float
+    mu_estimate: float
+    x_ref: float = 0.0
+    y_ref: float = 0.0
+    phi_ref: float = 0.0
+    neighbour_lost: bool = False
+    seq: int = 0  # count of states this robot published before this one (a gap = a lost message)
+
+    @classmethod
+    def from_parts(cls, cmd: "Cmd", pose: "Pose", status: "Status", seq: int = 0) -> "State":
+        fields = {name: getattr(status, name) for name in Status.__struct_fields__}
+        fields.update({name: getattr(pose, name) for name in Pose.__struct_fields__})
+        fields.update(tau_r=cmd.tau_r, tau_l=cmd.tau_l, seq=seq)
+        return cls(**fields)
+
+    def cmd(self) -> "Cmd":
+        return Cmd(step=self.step, t=self.t, tau_r=self.tau_r, tau_l=self.tau_l)
+
+    def pose(self) -> "Pose":
+        return Pose(**{name: getattr(self, name) for name in Pose.__struct_fields__})
+
+    def status(self) -> "Status":
+        return Status(**{name: getattr(self, name) for name in Status.__struct_fields__})
 
 
 class WheelTruth(Message):
@@ -118,6 +181,7 @@ class CameraPoses(Message):
     frame: int
     robots: list[CameraRobot]
     t_capture: float = 0.0
+    seq: int = 0  # v2: count of frames published before this one (frame numbers skip dropped frames)
 
 
 class Control(Message):
@@ -133,17 +197,19 @@ class Event(Message):
     message: str
     robot: int = 0
     step: int = -1
+    counts: dict[str, int] = {}  # v2: numbers behind the text (e.g. rejected messages per key)
 
 
-#: key-expression suffix pattern -> message type, used by the recorder for schemas.
-MESSAGE_TYPES: dict[str, type[Message]] = {
-    "sim/clock": Clock,
-    "robot/*/sensors": Sensors,
-    "robot/*/cmd": Cmd,
-    "robot/*/pose": Pose,
-    "robot/*/status": Status,
-    "world/truth": Truth,
-    "camera/poses": CameraPoses,
-    "sim/control": Control,
-    "events": Event,
-}
+class WorldSummary(Message):
+    """v2: published once by the world when it stops: what it did, for the end-of-run report."""
+
+    step: int  # the last step reached
+    t: float
+    steps: int  # steps the scenario asked for
+    complete: bool
+    mode: str
+    deadline_misses: int = 0  # real time: robot-steps whose command came too late
+    deadline_misses_by_robot: list[int] = []  # index i is robot i+1
+    published: dict[str, int] = {}  # channel -> messages the world published on it
+    failed: list[int] = []
+    rejected: int = 0

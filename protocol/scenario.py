@@ -44,8 +44,9 @@ class Sim(_Section):
     control_period: float = 0.01  # 100 Hz control
     physics_substep: float = 0.001  # 1 ms physics
     lockstep_timeout: float = 3.0  # wall seconds the world waits for a cmd before failing a robot
-    neighbour_timeout: float = 3.0  # wall seconds a robot waits for its neighbour's pose
+    neighbour_timeout: float = 5.0  # wall seconds a robot waits for its neighbour's state
     on_robot_failure: Literal["continue", "abort"] = "continue"
+    failed_robot: Literal["brake", "coast"] = "brake"  # what the world does with a failed robot's wheels
     startup_timeout: float = 30.0  # wall seconds to wait for every process to come up
 
     def check(self) -> None:
@@ -67,7 +68,8 @@ class Sim(_Section):
 class Robots(_Section):
     count: int = 3
     spacing: float = 0.6096  # desired inter-vehicle spacing delta [m]
-    start: list[list[float]] = []  # [[x, y, phi], ...] of axle midpoints; default: a column along -x
+    start: list[list[float]] = []  # [[x, y, phi], ...] of axle midpoints; default: a column behind `first`
+    first: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])  # leader [x, y, phi] when `start` is empty
     topology: Literal["ring", "chain"] = "ring"
     coordination_start: float = 3.0  # s; before it every robot tracks its own virtual reference
 
@@ -82,11 +84,16 @@ class Robots(_Section):
             for i, pose in enumerate(self.start):
                 if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
                     raise ValueError(f"`start[{i}]` must be [x, y, phi] finite numbers")
+        if len(self.first) != 3 or not all(math.isfinite(v) for v in self.first):
+            raise ValueError("`first` must be [x, y, phi] finite numbers")
 
     def start_poses(self) -> list[tuple[float, float, float]]:
+        """Axle poses at t = 0: `start`, else a column behind `first` along its heading."""
         if self.start:
             return [tuple(p) for p in self.start]  # type: ignore[misc]
-        return [(-i * self.spacing, 0.0, 0.0) for i in range(self.count)]
+        x0, y0, phi = self.first
+        c, s = math.cos(phi), math.sin(phi)
+        return [(x0 - i * self.spacing * c, y0 - i * self.spacing * s, phi) for i in range(self.count)]
 
 
 class Profile(_Section):
@@ -332,12 +339,29 @@ def load(path: str | Path, overrides: list[str] = (), seed: int | None = None) -
 
 
 def to_json(scenario: Scenario) -> bytes:
-    return msgspec.json.encode(scenario)
+    """The resolved scenario as served on `NS/config`, with the contract version it speaks."""
+    from protocol.keys import CONTRACT_VERSION
+
+    body = msgspec.json.encode(scenario)
+    return b'{"contract_version":%d,' % CONTRACT_VERSION + body[1:]
+
+
+def contract_version(data: bytes) -> int:
+    """The contract version a resolved scenario names (1 when it names none: v1 runs)."""
+    try:
+        value = msgspec.json.decode(data)
+    except msgspec.DecodeError:
+        return 1
+    v = value.get("contract_version", 1) if isinstance(value, dict) else 1
+    return v if isinstance(v, int) else 1
 
 
 def from_json(data: bytes) -> Scenario:
     try:
-        return msgspec.json.decode(data, type=Scenario)
+        value = msgspec.json.decode(data)
+        if isinstance(value, dict):
+            value.pop("contract_version", None)
+        return msgspec.convert(value, Scenario)
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ScenarioError(f"resolved scenario: {exc}") from None
 

@@ -6,7 +6,7 @@ schema names, timestamps = simulation time):
 - `NS/world/truth`   -> `/foxglove/tf` (`foxglove.FrameTransforms`, world -> robot_{id}/truth)
                         `/foxglove/scene` (`foxglove.SceneUpdate`: a box per robot, every
                         `scene_period` s of sim time and whenever the set of robots changes)
-- `NS/robot/{id}/pose` -> `/foxglove/tf` (world -> robot_{id}/encoder) and
+- `NS/robot/{id}/state` (v1: `pose`) -> `/foxglove/tf` (world -> robot_{id}/encoder) and
                         `/foxglove/robot_{id}/encoder_pose` (`foxglove.PoseInFrame`)
 - `NS/camera/poses`  -> `/foxglove/tf` (world -> robot_{id}/camera) and
                         `/foxglove/robot_{id}/camera_pose` (`foxglove.PoseInFrame`)
@@ -23,7 +23,7 @@ from typing import NamedTuple
 import msgspec
 
 from protocol.keys import Keys
-from protocol.messages import CameraPoses, Message, Pose, Truth
+from protocol.messages import CameraPoses, Message, Pose, State, Truth
 
 WORLD_FRAME = "world"
 TOPIC_TF = "/foxglove/tf"
@@ -246,7 +246,7 @@ class FoxgloveDeriver:
     def derive(self, key: str, msg: Message) -> list[Derived]:
         if isinstance(msg, Truth):
             return self._truth(msg)
-        if isinstance(msg, Pose):
+        if isinstance(msg, (Pose, State)):  # v1 pose, or the pose inside a v2 state
             rid = Keys.robot_id(key)
             return self._pose(rid, msg) if rid is not None else []
         if isinstance(msg, CameraPoses):

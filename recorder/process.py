@@ -3,9 +3,13 @@
 `platoon record --out FILE` (the CLI is coordinator/cli.py; this module gives it
 `add_arguments(parser)` and `run(args) -> int`). See docs/recording.md for the channels.
 
-Order of startup matters: the raw subscription to `NS/**` and the liveliness subscriber
-are declared *before* the recorder's liveliness token, and the coordinator starts the
-clock only once it sees the token, so no message of the run is missed.
+Off the hot path: samples wait in zenoh's own queue and are decoded, validated and
+written in batches every few tens of milliseconds (`Node.subscribe_batched`), so the
+recorder costs the run one Python wake-up per batch, not one per message.
+
+Order of startup matters: the subscription to `NS/**` and the liveliness subscriber are
+declared *before* the recorder's liveliness token, and the coordinator starts the clock
+only once it sees the token, so no message of the run is missed.
 """
 from __future__ import annotations
 
@@ -13,43 +17,33 @@ import argparse
 import json
 import socket
 import sys
-import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
 import msgspec
-import zenoh
 
 from protocol import codec
 from protocol.bus import BusOptions, Node, StopFlag
-from protocol.keys import Keys
-from protocol.messages import MESSAGE_TYPES, Control, Event, Message
+from protocol.keys import CONTRACT_VERSION, Keys
+from protocol.limits import RunLimits
+from protocol.messages import Control, Event, Message, WorldSummary
+from protocol.shell import watch_coordinator
+from recorder.completeness import Completeness
 from recorder.foxglove import FoxgloveDeriver
 from recorder.mcap_writer import (LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA, REJECTED_SCHEMA,
                                   REJECTED_SUFFIX, RecordingWriter, message_schema, schema_name)
 
 STOP_GRACE = 0.5  # wall seconds to wait for stragglers after a `stop` command
+MAX_LOG_NS = (1 << 63) - 1
 
 _json_any = msgspec.json.Decoder()
 _enc = msgspec.json.Encoder()
 
 
-def _match(pattern: str, rel: str) -> bool:
-    """Segment-wise match of a MESSAGE_TYPES pattern (`*` = exactly one segment)."""
-    p, r = pattern.split("/"), rel.split("/")
-    return len(p) == len(r) and all(a == "*" or a == b for a, b in zip(p, r))
-
-
 def message_type_for(keys: Keys, key: str) -> type[Message] | None:
     """The wire type of a key expression under the namespace, or None when unknown."""
-    if not key.startswith(keys.ns + "/"):
-        return None
-    rel = keys.relative(key)
-    for pattern, kind in MESSAGE_TYPES.items():
-        if _match(pattern, rel):
-            return kind
-    return None
+    return keys.message_type(key)
 
 
 def _finite_number(value) -> bool:
@@ -60,17 +54,22 @@ def _finite_number(value) -> bool:
 class Recorder:
     """Classifies, validates and writes messages; the zenoh wiring is in `RecorderProcess`.
 
-    `on_message(key, data, wall_ns)` may be called from any thread.
+    `on_message(key, data, wall_ns)` and `on_batch([...])` may be called from any thread.
+    `limits` (set once the scenario is known) rejects messages that make no sense in the
+    run, so a forged `t = 1e308` can neither crash the recorder nor move its clock.
     """
 
     def __init__(self, writer: RecordingWriter, keys: Keys, foxglove: bool = True):
         self.writer = writer
         self.keys = keys
         self.deriver = FoxgloveDeriver(keys) if foxglove else None
+        self.limits: RunLimits | None = None
+        self.completeness = Completeness(keys)
         self.sim_time = 0.0
         self.rejected = 0
         self.rejected_by_key: dict[str, int] = {}
         self.skipped = 0
+        self.world_summary: WorldSummary | None = None
         self.stop_requested_at: float | None = None  # monotonic time a `stop` command arrived
         self.rejected_topic = f"{keys.ns}/{REJECTED_SUFFIX}"
         self.liveliness_topic = f"{keys.ns}/{LIVELINESS_SUFFIX}"
@@ -78,7 +77,9 @@ class Recorder:
 
     @staticmethod
     def ns_time(t: float) -> int:
-        return max(0, int(round(t * 1e9)))
+        if not t > 0:  # also NaN
+            return 0
+        return min(MAX_LOG_NS, int(round(min(t, 9.2e9) * 1e9)))
 
     def _kind(self, key: str):
         try:
@@ -86,6 +87,11 @@ class Recorder:
         except KeyError:
             kind = self._types[key] = message_type_for(self.keys, key)
             return kind
+
+    def on_batch(self, batch: list[tuple[str, bytes, int]]) -> None:
+        with self.writer.lock:
+            for key, data, wall_ns in batch:
+                self.on_message(key, data, wall_ns)
 
     def on_message(self, key: str, data: bytes, wall_ns: int | None = None) -> None:
         wall_ns = time.time_ns() if wall_ns is None else wall_ns
@@ -101,15 +107,22 @@ class Recorder:
                 except codec.Rejected as exc:
                     self._reject(key, str(exc), data, wall_ns)
                     return
+                why = self.limits.check(msg) if self.limits is not None else None
+                if why is not None:
+                    self._reject(key, f"{kind.__name__}: {why}", data, wall_ns)
+                    return
                 t = getattr(msg, "t", None)
                 if t is not None:
                     self.sim_time = float(t)
                 log_ns = self.ns_time(self.sim_time)
                 w.write(key, log_ns, wall_ns, data, schema_name(kind), message_schema(kind))
+                self.completeness.on_message(key, msg)
                 if self.deriver is not None:
                     for d in self.deriver.derive(key, msg):
                         w.write(d.topic, log_ns, wall_ns, d.data, d.schema_name, d.schema)
-                if isinstance(msg, Control) and msg.command == "stop" and self.stop_requested_at is None:
+                if isinstance(msg, WorldSummary):
+                    self.world_summary = msg
+                elif isinstance(msg, Control) and msg.command == "stop" and self.stop_requested_at is None:
                     self.stop_requested_at = time.monotonic()
                 return
             # a key without a known type: keep it if it is JSON at all
@@ -148,6 +161,17 @@ class Recorder:
                               schema_name(Event), message_schema(Event))
             return data
 
+    def finish(self, source: str) -> dict:
+        """Write what is missing (per channel) and the rejected totals into the file."""
+        report = self.completeness.report(self.world_summary)
+        report["rejected"] = self.rejected
+        report["rejected_by_key"] = dict(self.rejected_by_key)
+        self.writer.add_metadata("completeness", {k: json.dumps(v) for k, v in report.items()})
+        if report["missing_total"]:
+            text = "recording is missing " + ", ".join(f"{n} on {k}" for k, n in sorted(report["missing"].items()))
+            self.write_event(source, "warning", "messages_missing", text)
+        return report
+
 
 class RecorderProcess:
     """Zenoh wiring of a `Recorder`: subscriptions, token, config, shutdown."""
@@ -175,27 +199,29 @@ class RecorderProcess:
         rec = self.recorder
         failures = [0]
 
-        def on_sample(data: bytes, key: str) -> None:
+        def on_batch(batch: list) -> None:
             try:
-                rec.on_message(key, data, time.time_ns())
+                rec.on_batch(batch)
             except Exception as exc:  # disk full, ...: say so (a few times), keep the process alive
                 failures[0] += 1
                 if failures[0] <= 3:
-                    self.log(f"recorder: error: could not record a message on {key}: {exc}", file=sys.stderr)
+                    self.log(f"recorder: error: could not record {len(batch)} message(s): {exc}", file=sys.stderr)
 
-        self._sub = self.node.subscribe(keys.all, None, on_sample, raw=True)
+        self._sub = self.node.subscribe_batched(keys.all, on_batch)
 
-        def on_live(sample: zenoh.Sample) -> None:
+        def on_live(key: str, alive: bool) -> None:
             try:
-                rec.on_liveliness(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, time.time_ns())
+                rec.on_liveliness(key, alive, time.time_ns())
             except Exception as exc:  # never let a callback die silently mid-run
                 self.log(f"recorder: liveliness record failed: {exc}", file=sys.stderr)
 
-        self._live_sub = self.node.session.liveliness().declare_subscriber(keys.alive_all, on_live, history=True)
+        self._live_sub = self.node.watch(keys.alive_all, on_live)
         self.writer.add_metadata("recording", {
             "namespace": keys.ns, "started_at": self._started_wall.isoformat(timespec="seconds"),
             "host": socket.gethostname(), "recorder": "platoon-sim recorder",
-            "log_time": "simulation time [ns]", "publish_time": "wall time at receipt [ns since Unix epoch]"})
+            "contract_version": str(CONTRACT_VERSION),
+            "log_time": "simulation time [ns]",
+            "publish_time": "wall time the recorder took the message from its queue [ns since Unix epoch]"})
         self.node.announce()
 
     def store_config(self, data: bytes) -> None:
@@ -205,6 +231,11 @@ class RecorderProcess:
             cfg = json.loads(text)
         except ValueError:
             cfg = None
+        try:
+            from protocol.scenario import from_json
+            self.recorder.limits = RunLimits.from_scenario(from_json(data))
+        except ValueError:  # not a scenario we can read: record without range checks
+            pass
         if isinstance(cfg, dict):
             self.scenario_name = str(cfg.get("name", "")) or None
             section = cfg.get("recorder")
@@ -212,31 +243,36 @@ class RecorderProcess:
             if self.flush_override is None and _finite_number(interval) and interval > 0:
                 self.writer.flush_interval = float(interval)
 
-    def finish(self) -> None:
-        """Stop receiving, write the summary and close the file and the session."""
+    def finish(self) -> dict:
+        """Stop receiving, write what is missing and the summary, close the file and the session."""
         if self._live_sub is not None:
             try:
                 self._live_sub.undeclare()
             except Exception:
                 pass
             self._live_sub = None
-        if self._sub is not None:  # stop the NS/** subscription before publishing the last event
+        if self._sub is not None:  # write everything queued, stop the NS/** subscription
             try:
                 self._sub.undeclare()  # (Node.close undeclares it again, harmlessly)
             except Exception:
                 pass
             self._sub = None
         rec = self.recorder
-        if rec.rejected:
-            keys = ", ".join(f"{k} ({n})" for k, n in sorted(rec.rejected_by_key.items()))
-            text = f"recorder rejected {rec.rejected} message(s): {keys}"
-            rec.write_event(self.node.source, "warning", "rejected_messages", text)
-            self.node.sim_time = rec.sim_time
-            self.node.event("warning", "rejected_messages", text)
+        report = {}
         try:
-            self.writer.close()
+            report = rec.finish(self.node.source)
+            if rec.rejected:
+                keys = ", ".join(f"{k} ({n})" for k, n in sorted(rec.rejected_by_key.items()))
+                text = f"recorder rejected {rec.rejected} message(s): {keys}"
+                rec.write_event(self.node.source, "warning", "rejected_messages", text)
+                self.node.sim_time = rec.sim_time
+                self.node.event("warning", "rejected_messages", text)
         finally:
-            self.node.close()
+            try:
+                self.writer.close()
+            finally:
+                self.node.close()
+        return report
 
 
 def _expected_from_config(data: bytes) -> list[str]:
@@ -291,6 +327,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     rec = proc.recorder
     try:
+        watch_coordinator(proc.node, stop, lambda text: log(f"recorder: {text}", file=sys.stderr))
         proc.start()
         log(f"recorder: writing {out} (namespace {opts.namespace})")
         if not args.no_config:
@@ -309,11 +346,14 @@ def run(args: argparse.Namespace) -> int:
                 break
             stop.wait(0.05)
     finally:
-        proc.finish()
+        report = proc.finish()
     counts = proc.writer.counts
     log(f"recorder: {proc.writer.message_count} messages on {len(counts)} channels -> {out}")
     if rec.rejected:
         log(f"recorder: {rec.rejected} rejected message(s) on {rec.rejected_topic}", file=sys.stderr)
     else:
         log("recorder: 0 rejected messages")
+    if report.get("missing_total"):
+        log("recorder: missing messages: " + ", ".join(f"{k} {n}" for k, n in sorted(report["missing"].items())),
+            file=sys.stderr)
     return 0

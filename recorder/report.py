@@ -19,7 +19,7 @@ import numpy as np
 
 from protocol import codec
 from protocol.keys import Keys
-from protocol.messages import CameraPoses, Event, Pose, Status, Truth
+from protocol.messages import CameraPoses, Event, Pose, State, Status, Truth
 from protocol.scenario import Scenario, ScenarioError, from_json
 from recorder import reader
 from recorder.reader import RecordingError
@@ -197,13 +197,13 @@ def load_run(path: str | Path) -> RunData:
         notes.append("recording cut short (the recorder was killed): read up to the cut")
     keys = Keys(ns)
     truth_topic, camera_topic, events_topic = keys.truth, keys.camera, keys.events
-    pose_glob, status_glob = keys.pose("*"), keys.status("*")
+    pose_glob, status_glob, state_glob = keys.pose("*"), keys.status("*"), keys.state("*")  # v1, v1, v2
 
     # one pass over the file: decode into memory, in file order
     decoded: list[tuple[str, int, object]] = []
     rejected = 0
     for topic, _log, _pub, payload in reader.iter_messages(p, [truth_topic, camera_topic, events_topic,
-                                                                pose_glob, status_glob]):
+                                                                pose_glob, status_glob, state_glob]):
         try:
             if topic == truth_topic:
                 decoded.append(("truth", 0, codec.decode(payload, Truth)))
@@ -215,7 +215,11 @@ def load_run(path: str | Path) -> RunData:
                 rid = Keys.robot_id(topic)
                 if rid is None:
                     continue
-                if topic.endswith("/pose"):
+                if topic.endswith("/state"):  # contract v2: pose and status in one message
+                    state = codec.decode(payload, State)
+                    decoded.append(("pose", rid, state.pose()))
+                    decoded.append(("status", rid, state.status()))
+                elif topic.endswith("/pose"):
                     decoded.append(("pose", rid, codec.decode(payload, Pose)))
                 elif topic.endswith("/status"):
                     decoded.append(("status", rid, codec.decode(payload, Status)))

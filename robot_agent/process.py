@@ -1,77 +1,85 @@
 """One robot's process: wires `robot_agent.core.RobotCore` to the bus.
 
-Lockstep rule (DESIGN.md section 4): the command for step k is computed from the sensors
-of step k, the ring neighbour's pose of step k-1 (waited for by step number) and every
-camera frame the world published before those sensors, so the run is deterministic.
+Two subscriptions carry everything a step needs: its own `sensors` (wheel angles, its own
+camera fixes, the failed robots) and its ring neighbour's `state`. It answers each step
+with one `state` (command, pose estimate, status).
+
+Lockstep rule: the command for step k is computed from the sensors of step k, the
+neighbour's state of step k-1 (waited for by step number, unless the world lists the
+neighbour as failed) and the camera fixes inside those sensors, so the run is
+deterministic. A robot that fell behind (stopped, then continued) answers the newest
+sensors it has, which is how it rejoins the current step.
 """
 from __future__ import annotations
 
-import logging
 import threading
 import time
 
-import zenoh
-
 from protocol import codec
-from protocol.bus import BusOptions, Node, StopFlag
-from protocol.messages import CameraPoses, Control, Pose, Sensors
-from protocol.scenario import Scenario, ScenarioError, expected_processes, from_json
+from protocol.bus import Node, StopFlag
+from protocol.limits import RunLimits
+from protocol.messages import CameraPoses, CameraRobot, Control, Pose, Sensors, State
+from protocol.scenario import Scenario
+from protocol.shell import run_process
 from robot_agent.core import RobotCore
-
-log = logging.getLogger("platoon.robot")
 
 
 class RobotProcess:
     def __init__(self, node: Node, scenario: Scenario, rid: int, stop: StopFlag):
+        if not 1 <= rid <= scenario.robots.count:
+            raise ValueError(f"robot id {rid} is not in this scenario (robots are 1..{scenario.robots.count})")
         self.node = node
         self.sc = scenario
         self.rid = rid
         self.stop = stop
         self.core = RobotCore(scenario, rid)
         self.nid = self.core.neighbour_id
+        self.limits = RunLimits.from_scenario(scenario)
         self.cond = threading.Condition()
-        self.sensors: dict[int, Sensors] = {}
-        self.neighbour_poses: dict[int, Pose] = {}
-        self.camera: list[CameraPoses] = []
-        self.camera_seen = -1
-        self.next_step = 0
+        self.sensors: Sensors | None = None  # the newest sensors not yet answered
+        self.neighbour_poses: dict[int, Pose] = {}  # step -> pose, only steps k-1 and k kept
+        self.answered_step = -1
+        self.seq = 0
         self.neighbour_alive = self.nid is not None
         self.neighbour_lost_reported = False
         self.lockstep = scenario.sim.mode == "lockstep"
         k = node.keys
-        self.pub_pose = node.publisher(k.pose(rid))
-        self.pub_status = node.publisher(k.status(rid))
-        self.pub_cmd = node.publisher(k.cmd(rid))
-        node.subscribe(k.sensors(rid), Sensors, self.on_sensors)
-        node.subscribe(k.camera, CameraPoses, self.on_camera)
-        node.subscribe(k.control, Control, self.on_control)
-        self._alive_sub = None
+        self.pub_state = node.publisher(k.state(rid))
+        node.subscribe(k.sensors(rid), Sensors, self.on_sensors, limits=self.limits)
+        node.subscribe(k.control, Control, self.on_control, limits=self.limits)
         if self.nid is not None:
-            node.subscribe(k.pose(self.nid), Pose, self.on_neighbour)
-            self._alive_sub = node.session.liveliness().declare_subscriber(
-                k.alive("robot", self.nid), self.on_neighbour_alive)
+            node.subscribe(k.state(self.nid), State, self.on_neighbour, limits=self.limits)
+            node.watch(k.alive("robot", self.nid), self.on_neighbour_alive)
 
     # ------------------------------------------------------------------ inputs
     def on_sensors(self, msg: Sensors, key: str) -> None:
         with self.cond:
-            if msg.step < self.next_step or msg.step in self.sensors:
-                self.node.reject(key, f"sensors for step {msg.step} out of order (expected {self.next_step})")
-                return
-            self.sensors[msg.step] = msg
-            self.cond.notify_all()
-
-    def on_neighbour(self, msg: Pose, key: str) -> None:
-        with self.cond:
-            self.neighbour_poses[msg.step] = msg
-            self.neighbour_alive = True
-            self.cond.notify_all()
-
-    def on_camera(self, msg: CameraPoses, key: str) -> None:
-        with self.cond:
-            if msg.frame > self.camera_seen:
-                self.camera.append(msg)
-                self.camera_seen = msg.frame
+            newest = self.sensors.step if self.sensors is not None else self.answered_step
+            if msg.step <= newest:
+                why = f"sensors for step {msg.step} arrived after step {newest}"
+            else:
+                why = None
+                if self.sensors is not None:  # skipped (we fell behind): keep its camera fixes
+                    msg.camera = self.sensors.camera + msg.camera
+                self.sensors = msg
                 self.cond.notify_all()
+        if why:
+            self.node.reject(key, why)
+
+    def on_neighbour(self, msg: State, key: str) -> None:
+        with self.cond:
+            k = self.answered_step + 1 if self.sensors is None else self.sensors.step
+            if not k - 1 <= msg.step <= k + 1:
+                why = f"neighbour state for step {msg.step} while this robot is at step {k}"
+            else:
+                why = None
+                self.neighbour_poses[msg.step] = msg.pose()
+                for old in [s for s in self.neighbour_poses if s < k - 1]:
+                    del self.neighbour_poses[old]
+                self.neighbour_alive = True
+                self.cond.notify_all()
+        if why and self.lockstep:
+            self.node.reject(key, why)
 
     def on_control(self, msg: Control, key: str) -> None:
         if msg.command == "stop":
@@ -79,8 +87,8 @@ class RobotProcess:
             with self.cond:
                 self.cond.notify_all()
 
-    def on_neighbour_alive(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
+    def on_neighbour_alive(self, key: str, alive: bool) -> None:
+        if not alive:
             with self.cond:
                 self.neighbour_alive = False
                 self.cond.notify_all()
@@ -95,89 +103,60 @@ class RobotProcess:
             self.cond.wait(min(remaining, 0.1))
         return True
 
-    def take_step(self) -> tuple[Sensors, Pose | None, list[CameraPoses]] | None:
-        """Wait for the next step's inputs; None when stopping."""
+    def take_step(self) -> tuple[Sensors, Pose | None] | None:
+        """Wait for the next sensors and the neighbour's pose they need; None when stopping."""
         with self.cond:
-            while not self.stop:
-                if self.next_step in self.sensors:
-                    break
-                if not self.lockstep and self.sensors:
-                    self.next_step = max(self.sensors)  # real time: the newest sensors win
-                    break
+            while self.sensors is None and not self.stop:
                 self.cond.wait(0.1)
             if self.stop:
                 return None
-            k = self.next_step
-            sensors = self.sensors.pop(k)
-            for old in [s for s in self.sensors if s < k]:
-                del self.sensors[old]
-            # camera frames the world published before these sensors (bounded wait)
-            if sensors.camera_frame >= 0:
-                self._wait(lambda: self.camera_seen >= sensors.camera_frame, 1.0)
-            frames = [f for f in self.camera if f.frame <= sensors.camera_frame] if self.lockstep else self.camera
-            self.camera = [f for f in self.camera if f not in frames]
+            sensors, self.sensors = self.sensors, None
+            k = sensors.step
             neighbour = None
             if self.core.needs_neighbour(k):
-                if self.lockstep:
+                failed = self.nid in sensors.failed
+                if self.lockstep and not failed:
                     got = self._wait(lambda: (k - 1) in self.neighbour_poses or not self.neighbour_alive,
                                      self.sc.sim.neighbour_timeout)
                     neighbour = self.neighbour_poses.get(k - 1) if got else None
-                elif self.neighbour_poses:
+                elif not self.lockstep and self.neighbour_poses:
                     neighbour = self.neighbour_poses[max(self.neighbour_poses)]
                 if neighbour is None and not self.neighbour_lost_reported:
                     self.neighbour_lost_reported = True
+                    why = "the world lists it as failed" if failed else "no pose from it"
                     self.node.event("warning", "neighbour_lost",
-                                    f"robot {self.rid} lost its neighbour robot {self.nid} at step {k}; "
+                                    f"robot {self.rid} lost its neighbour robot {self.nid} at step {k} ({why}); "
                                     "tracking the last pose it had", robot=self.rid, step=k)
-            for old in [s for s in self.neighbour_poses if s < k - 1]:
-                del self.neighbour_poses[old]
-            self.next_step = k + 1
-            return sensors, neighbour, frames
+                elif neighbour is not None and self.neighbour_lost_reported:
+                    self.neighbour_lost_reported = False
+                    self.node.event("info", "neighbour_back", f"robot {self.rid} has poses from robot "
+                                    f"{self.nid} again at step {k}", robot=self.rid, step=k)
+            self.answered_step = k
+            return sensors, neighbour
+
+    def camera_frames(self, sensors: Sensors) -> list[CameraPoses]:
+        """The fixes inside the sensors as the camera messages the core understands."""
+        return [CameraPoses(t=sensors.t, frame=f.frame, t_capture=f.t_capture,
+                            robots=[CameraRobot(id=self.rid, x=f.x, y=f.y, phi=f.phi)]) for f in sensors.camera]
 
     def run(self) -> int:
         while not self.stop:
             got = self.take_step()
             if got is None:
                 break
-            sensors, neighbour, frames = got
-            for frame in frames:
+            sensors, neighbour = got
+            for frame in self.camera_frames(sensors):
                 self.core.on_camera(frame)
             self.node.sim_time = sensors.t
             out = self.core.step(sensors, neighbour)
-            self.pub_pose.put(codec.encode(out.pose))
-            self.pub_status.put(codec.encode(out.status))
-            self.pub_cmd.put(codec.encode(out.cmd))
+            self.pub_state.put(codec.encode(State.from_parts(out.cmd, out.pose, out.status, self.seq)))
+            self.seq += 1
         return 0
 
     def close(self) -> None:
-        if self._alive_sub is not None:
-            try:
-                self._alive_sub.undeclare()
-            except Exception:
-                pass
+        pass
 
 
 def run(args) -> int:
-    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s robot {args.id} %(levelname)s %(message)s")
-    stop = StopFlag()
-    node = Node(BusOptions.from_args(args), "robot", args.id)
-    proc = None
-    try:
-        try:
-            scenario = from_json(node.fetch_config(stop=stop))
-        except (TimeoutError, ScenarioError) as exc:
-            log.error("%s", exc)
-            return 2
-        if not 1 <= args.id <= scenario.robots.count:
-            log.error("robot id %d is not in this scenario (robots are 1..%d)", args.id, scenario.robots.count)
-            return 2
-        proc = RobotProcess(node, scenario, args.id, stop)
-        node.announce()
-        missing = node.ready(expected_processes(scenario), stop=stop)
-        if missing:
-            log.warning("still not seeing %s; starting anyway", ", ".join(missing))
-        return proc.run()
-    finally:
-        if proc is not None:
-            proc.close()
-        node.close()
+    return run_process(args, "robot", args.id,
+                       lambda node, sc, stop: RobotProcess(node, sc, args.id, stop))

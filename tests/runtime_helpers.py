@@ -41,14 +41,14 @@ class Run:
         return self.proc.returncode, result, err
 
     def wait_started(self, timeout: float = 60) -> bool:
-        """Wait until the coordinator has started the clock (it declares its token just before)."""
+        """Wait until the coordinator has started the clock (it declares its ready token just after)."""
         import zenoh
 
         from protocol.bus import BusOptions
 
         session = zenoh.open(BusOptions(connect=[self.endpoint]).zenoh_config())
         try:
-            return wait_liveliness(session, f"{self.namespace}/alive/coordinator/0", timeout)
+            return wait_liveliness(session, f"{self.namespace}/ready/coordinator/0", timeout)
         finally:
             session.close()
 

@@ -79,7 +79,7 @@ def test_compose_topology_runs_against_a_router(tmp_path):
             assert procs[name].returncode == 0, (tmp_path / f"{name}.log").read_text()
         topics = read_mcap(tmp_path / "paper-platoon.mcap")
         assert len(topics["platoon/world/truth"]) > 100
-        assert {f"platoon/robot/{i}/pose" for i in (1, 2, 3)} <= set(topics)
+        assert {f"platoon/robot/{i}/state" for i in (1, 2, 3)} <= set(topics)
     finally:
         for p in procs.values():
             if p.poll() is None:

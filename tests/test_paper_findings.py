@@ -31,7 +31,7 @@ class Recorded:
         self.x = np.array([[r["x"] for r in m["robots"]] for m in truth])
         self.mu_true = np.array([[np.mean([w["mu"] for w in r["wheels"]]) for r in m["robots"]] for m in truth])
         n = len(self.robots)
-        self.mu_est = {i: np.array([json.loads(p)["mu_estimate"] for _, _, p in topics[f"{ns}/robot/{i}/status"]])
+        self.mu_est = {i: np.array([json.loads(p)["mu_estimate"] for _, _, p in topics[f"{ns}/robot/{i}/state"]])
                        for i in range(1, n + 1)}
 
     def episodes(self, rid: int) -> int:

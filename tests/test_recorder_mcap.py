@@ -21,7 +21,8 @@ except ImportError:
 
 from protocol import codec
 from protocol.keys import Keys
-from protocol.messages import MESSAGE_TYPES, CameraPoses, CameraRobot, Control, Pose, RobotTruth, Truth, WheelTruth
+from protocol.keys import MESSAGE_TYPES
+from protocol.messages import CameraPoses, CameraRobot, Control, Pose, RobotTruth, Truth, WheelTruth
 from recorder import foxglove, reader
 from recorder.mcap_writer import RecordingWriter, inline_json_schema
 from recorder.process import Recorder, message_type_for

@@ -29,11 +29,14 @@ def test_platoon_runs_as_separate_processes_and_records_every_channel(tmp_path):
     topics = read_mcap(run.mcap)
     ns = run.namespace
     steps = 200
-    assert len(topics[f"{ns}/sim/clock"]) == steps + 1
+    assert len(topics[f"{ns}/sim/clock"]) == steps // 10 + 1  # progress ticks: every 10th step and the last
     assert len(topics[f"{ns}/world/truth"]) == steps + 1
     for rid in (1, 2, 3):
-        for kind in ("sensors", "cmd", "pose", "status"):
+        for kind in ("sensors", "state"):  # contract v2: one state per robot per step
             assert len(topics[f"{ns}/robot/{rid}/{kind}"]) == steps, (rid, kind)
+        assert not any(f"{ns}/robot/{rid}/{kind}" in topics for kind in ("cmd", "pose", "status"))
+    summary = json.loads(topics[f"{ns}/world/summary"][0][2])
+    assert summary["complete"] and summary["published"]["world/truth"] == steps + 1
     # 30 Hz camera over 2 s: frames 0..60
     assert 58 <= len(topics[f"{ns}/camera/poses"]) <= 61
     assert {f"{ns}/sim/control", f"{ns}/events"} <= set(topics)
@@ -69,7 +72,7 @@ def test_lockstep_is_deterministic_and_seed_changes_camera_noise(tmp_path):
         code, _, err = run.wait()
         assert code == 0, err
         topics = read_mcap(run.mcap)
-        data.append((_strip_ns(_payloads(topics, run.namespace, ["world/truth", "/pose"]), run.namespace),
+        data.append((_strip_ns(_payloads(topics, run.namespace, ["world/truth", "/state"]), run.namespace),
                      [p for _, _, p in topics[f"{run.namespace}/camera/poses"]]))
     (truth_a, cam_a), (truth_b, cam_b), (truth_c, cam_c) = data
     assert truth_a.keys() == truth_b.keys() and len(truth_a) == 4
@@ -102,10 +105,10 @@ def test_sigkill_of_a_robot_is_detected_reported_and_the_run_completes(tmp_path)
     detected = min(pt for _, pt, p in topics[f"{run.namespace}/events"]
                    if json.loads(p)["kind"] == "robot_failed")
     assert (detected - killed_at) / 1e9 < 1.0
-    # after the failure the world stops driving robot 2: its truth shows it inactive
+    # after the failure the world brakes robot 2 as a motor driver would: 2 s later it stands still
     last = json.loads(topics[f"{run.namespace}/world/truth"][-1][2])
     r2 = [r for r in last["robots"] if r["id"] == 2][0]
-    assert r2["active"] is False and all(abs(w["torque"]) < 1e-12 for w in r2["wheels"])
+    assert r2["active"] is False and abs(r2["v"]) < 0.005, r2
 
 
 def test_lockstep_run_completes_after_a_robot_dies(tmp_path):
@@ -151,13 +154,13 @@ def test_malformed_and_nan_messages_are_rejected_and_truth_is_unaffected(tmp_pat
     sent = 0
     session = zenoh.open(BusOptions(connect=[dirty.endpoint]).zenoh_config())
     try:
-        # the coordinator declares its token just before it starts the clock
-        started = wait_for(lambda: any(r.ok for r in session.liveliness().get(f"{ns}/alive/coordinator/0",
+        # the coordinator declares its ready token just after it starts the clock
+        started = wait_for(lambda: any(r.ok for r in session.liveliness().get(f"{ns}/ready/coordinator/0",
                                                                                  timeout=0.2)), timeout=30)
         assert started
         bad = [b"{not json", b'{"step": 1, "t": NaN, "tau_r": 0, "tau_l": 0}',
                b'{"step": 1, "t": 0.1, "tau_r": "x", "tau_l": 0}', b'{"step": 1, "t": 0.1}', b"\xff\xfe"]
-        keys = [f"{ns}/robot/1/cmd", f"{ns}/robot/2/pose", f"{ns}/robot/3/sensors"]
+        keys = [f"{ns}/robot/1/state", f"{ns}/robot/2/state", f"{ns}/robot/3/sensors"]
         deadline = time.monotonic() + 20
         while dirty.proc.poll() is None and time.monotonic() < deadline:
             for key in keys:

@@ -1,28 +1,30 @@
 """The world process: steps the true dynamics of every robot and plays the overhead camera.
 
-Thin shell around `world.dynamics.WorldCore` and `world.camera.Camera`: it owns the
-clock, publishes sensors/truth/camera, collects the robots' torque commands and
-declares a robot failed when its liveliness token goes or it misses the lockstep timeout.
+Thin shell around `world.dynamics.WorldCore` and `world.camera.Camera`. Per step it
+publishes each robot's sensors (with that robot's camera fixes and the list of failed
+robots), the truth and any camera frame due, and collects one `state` per live robot.
+A robot is failed when its liveliness token goes or it misses the lockstep timeout; the
+world then brakes it (or lets it coast) and keeps sending it sensors, so that a robot
+that comes back answers the current step and rejoins.
 """
 from __future__ import annotations
 
-import logging
 import threading
 import time
 
 import numpy as np
-import zenoh
 
 from protocol import codec
-from protocol.bus import BusOptions, Node, StopFlag
-from protocol.messages import CameraPoses, Clock, Cmd, Control, Sensors
-from protocol.scenario import Scenario, ScenarioError, expected_processes, from_json
+from protocol.bus import Node, StopFlag
+from protocol.limits import RunLimits
+from protocol.messages import CameraFix, Clock, Control, Sensors, State, WorldSummary
+from protocol.scenario import Scenario
+from protocol.shell import run_process
 from world.camera import Camera
 from world.dynamics import WorldCore
 from world.truth import camera_message, truth_message
 
-log = logging.getLogger("platoon.world")
-MAX_ABS_TORQUE = 10.0  # N m; a command beyond this is not a real motor command: rejected
+CLOCK_EVERY = 10  # steps between `sim/clock` messages (progress only; every message carries t)
 
 
 class WorldProcess:
@@ -32,15 +34,23 @@ class WorldProcess:
         self.stop = stop
         self.n = scenario.robots.count
         self.ids = list(range(1, self.n + 1))
+        self.params = scenario.params
         self.core = WorldCore(scenario.params, scenario, np.array(scenario.robots.start_poses(), dtype=float))
         self.camera = Camera(scenario.camera, scenario.sim.seed, self.n)
         self.dt = scenario.sim.control_period
+        self.limits = RunLimits.from_scenario(scenario)
+        self.lockstep = scenario.sim.mode == "lockstep"
         self.active = np.ones(self.n, dtype=bool)
+        self.present = np.ones(self.n, dtype=bool)  # liveliness token seen (a gone process gets no sensors)
         self.tau = np.zeros((self.n, 2))
         self.answered = np.zeros(self.n, dtype=bool)
+        self.last_answer = np.full(self.n, -1)
         self.step = 0
         self.camera_frame = -1
-        self.deadline_misses = 0
+        self.camera_seq = 0
+        self.pending_fixes: list[list[CameraFix]] = [[] for _ in self.ids]
+        self.misses = np.zeros(self.n, dtype=int)
+        self.published = {"robot/{id}/sensors": 0, "world/truth": 0, "camera/poses": 0, "sim/clock": 0}
         self.cond = threading.Condition()
         self.started = threading.Event()
         self.paused = False
@@ -50,27 +60,38 @@ class WorldProcess:
         self.pub_clock = node.publisher(k.clock)
         self.pub_truth = node.publisher(k.truth)
         self.pub_camera = node.publisher(k.camera)
+        self.pub_summary = node.publisher(k.summary)
         self.pub_sensors = [node.publisher(k.sensors(i)) for i in self.ids]
-        node.subscribe(f"{k.ns}/robot/*/cmd", Cmd, self.on_cmd)
-        node.subscribe(k.control, Control, self.on_control)
-        self._alive_sub = node.session.liveliness().declare_subscriber(f"{k.ns}/alive/robot/*", self.on_alive)
+        node.subscribe(k.state("*"), State, self.on_state, limits=self.limits)
+        node.subscribe(k.control, Control, self.on_control, limits=self.limits)
+        node.watch(k.alive("robot", "*"), self.on_alive)
 
     # ------------------------------------------------------------------ inputs
-    def on_cmd(self, msg: Cmd, key: str) -> None:
+    def on_state(self, msg: State, key: str) -> None:
         rid = self.node.keys.robot_id(key)
         if rid is None or not 1 <= rid <= self.n:
             self.node.reject(key, f"no robot {rid} in this run (robots are 1..{self.n})")
             return
-        if abs(msg.tau_r) > MAX_ABS_TORQUE or abs(msg.tau_l) > MAX_ABS_TORQUE:
-            self.node.reject(key, f"torque out of range (|tau| > {MAX_ABS_TORQUE} N m)")
-            return
         i = rid - 1
+        rejoined = False
         with self.cond:
-            if self.sc.sim.mode == "lockstep" and msg.step != self.step:
-                return  # a late answer to a step already integrated (after a timeout): ignored
-            self.tau[i] = (msg.tau_r, msg.tau_l)
-            self.answered[i] = True
-            self.cond.notify_all()
+            current = self.step
+            if msg.step > current or (self.lockstep and msg.step != current) or msg.step <= self.last_answer[i]:
+                why = f"state for step {msg.step}, but the world is at step {current}"
+            else:
+                why = None
+                self.tau[i] = (msg.tau_r, msg.tau_l)
+                self.last_answer[i] = msg.step
+                self.answered[i] = msg.step == current
+                if not self.active[i] and msg.step == current:
+                    self.active[i] = rejoined = True
+                    self.failed.pop(rid, None)
+                self.cond.notify_all()
+        if why is not None:
+            self.node.reject(key, why)
+        elif rejoined:
+            self.node.event("warning", "robot_rejoined", f"robot {rid} answered again and rejoined at step "
+                            f"{msg.step} (t={msg.t:.2f} s)", robot=rid, step=msg.step)
 
     def on_control(self, msg: Control, key: str) -> None:
         with self.cond:
@@ -85,24 +106,26 @@ class WorldProcess:
                 self.stop.set()
             self.cond.notify_all()
 
-    def on_alive(self, sample: zenoh.Sample) -> None:
-        if sample.kind != zenoh.SampleKind.DELETE:
+    def on_alive(self, key: str, alive: bool) -> None:
+        tail = key.rsplit("/", 1)[-1]
+        rid = int(tail) if tail.isdigit() else 0
+        if not 1 <= rid <= self.n:
             return
-        rid = self.node.keys.robot_id(str(sample.key_expr).replace("/alive/robot/", "/robot/"))
-        if rid is not None and 1 <= rid <= self.n:
-            self.fail(rid, "its liveliness token disappeared (process gone)")
+        with self.cond:
+            self.present[rid - 1] = alive
+        if not alive:
+            self.fail(rid, "its liveliness token disappeared (process gone or link lost)")
 
     def fail(self, rid: int, why: str) -> None:
         with self.cond:
             if not self.active[rid - 1] or self.step >= self.sc.sim.steps or self.stop:
                 return  # already failed, or the run is over and robots are leaving
             self.active[rid - 1] = False
-            self.tau[rid - 1] = 0.0
             self.failed[rid] = why
             self.cond.notify_all()
+        action = "brakes it to a stop" if self.sc.sim.failed_robot == "brake" else "lets it coast"
         self.node.event("error", "robot_failed", f"robot {rid} failed at step {self.step} "
-                        f"(t={self.step * self.dt:.2f} s): {why}; the world stops driving its wheels",
-                        robot=rid, step=self.step)
+                        f"(t={self.step * self.dt:.2f} s): {why}; the world {action}", robot=rid, step=self.step)
         if self.sc.sim.on_robot_failure == "abort":
             self.node.event("error", "run_aborted", f"scenario says abort on robot failure (robot {rid})")
             self.stop.set()
@@ -111,20 +134,51 @@ class WorldProcess:
     def publish_state(self) -> None:
         t = self.step * self.dt
         self.node.sim_time = t
-        self.pub_clock.put(codec.encode(Clock(step=self.step, t=t)))
+        if self.step % CLOCK_EVERY == 0 or self.step >= self.sc.sim.steps:
+            self.pub_clock.put(codec.encode(Clock(step=self.step, t=t)))
+            self.published["sim/clock"] += 1
         self.pub_truth.put(codec.encode(truth_message(self.core, self.step, t, self.ids, self.active)))
+        self.published["world/truth"] += 1
         for frame, t_capture, poses in self.camera.poll(t, self.core.axle_pose()):
             self.camera_frame = frame
-            self.pub_camera.put(codec.encode(camera_message(frame, t, t_capture, self.ids, poses)))
+            msg = camera_message(frame, t, t_capture, self.ids, poses)
+            msg.seq = self.camera_seq
+            self.camera_seq += 1
+            self.pub_camera.put(codec.encode(msg))
+            self.published["camera/poses"] += 1
+            for i, r in enumerate(msg.robots):
+                self.pending_fixes[i].append(CameraFix(frame=frame, t_capture=t_capture, x=r.x, y=r.y, phi=r.phi))
 
     def publish_sensors(self) -> None:
         t = self.step * self.dt
         angles = self.core.wheel_angle
+        failed = sorted(self.failed)
         for i in range(self.n):
-            if self.active[i]:
-                msg = Sensors(step=self.step, t=t, wheel_angle_r=float(angles[i, 0]),
-                              wheel_angle_l=float(angles[i, 1]), camera_frame=self.camera_frame)
-                self.pub_sensors[i].put(codec.encode(msg))
+            if not self.present[i]:
+                continue
+            fixes, self.pending_fixes[i] = self.pending_fixes[i], []
+            msg = Sensors(step=self.step, t=t, wheel_angle_r=float(angles[i, 0]), wheel_angle_l=float(angles[i, 1]),
+                          camera_frame=self.camera_frame, camera=fixes, failed=failed)
+            self.pub_sensors[i].put(codec.encode(msg))
+            self.published["robot/{id}/sensors"] += 1
+
+    def torques(self) -> tuple[np.ndarray, np.ndarray]:
+        """Torques for this step and the mask of driven robots: failed ones brake or coast."""
+        with self.cond:
+            tau = self.tau.copy()
+            active = self.active.copy()
+        if active.all():
+            return tau, active
+        if self.sc.sim.failed_robot == "coast":
+            tau[~active] = 0.0
+            return tau, active
+        # a motor driver that shorts the windings: torque -(stall / no-load speed) * rate,
+        # behind the current limit
+        p = self.params
+        damping = p.motor_stall_torque / p.motor_no_load_speed
+        brake = np.clip(-damping * np.asarray(self.core.wheel_rate), -p.motor_peak_torque, p.motor_peak_torque)
+        tau[~active] = brake[~active]
+        return tau, np.ones(self.n, dtype=bool)
 
     # ------------------------------------------------------------------ loops
     def wait_start(self) -> bool:
@@ -144,36 +198,34 @@ class WorldProcess:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0 and not self.paused:
                     break
+                if self.paused:
+                    deadline = time.monotonic() + self.sc.sim.lockstep_timeout
                 self.cond.wait(min(0.05, max(remaining, 0.001)))
-        if self.stop:
-            return
-        for i in np.flatnonzero(self.active & ~self.answered):
-            self.fail(int(i) + 1, f"no command for step {self.step} within the lockstep timeout "
-                                  f"({self.sc.sim.lockstep_timeout:g} s)")
+            late = [] if self.stop else [int(i) + 1 for i in np.flatnonzero(self.active & ~self.answered)]
+        for rid in late:
+            self.fail(rid, f"no state for step {self.step} within the lockstep timeout "
+                           f"({self.sc.sim.lockstep_timeout:g} s)")
+
+    def advance(self) -> None:
+        tau, driven = self.torques()
+        self.core.step(tau, driven)
+        with self.cond:
+            self.step += 1
+            self.answered[:] = False
 
     def run_lockstep(self, steps: int) -> None:
         while self.step < steps and not self.stop:
-            with self.cond:
-                self.answered[:] = False
             self.publish_state()
             self.publish_sensors()
             self.wait_commands()
             if self.stop:
                 return
-            with self.cond:
-                tau = np.where(self.active[:, None], self.tau, 0.0)
-            self.core.step(tau, self.active)
-            self.step += 1
+            self.advance()
 
     def run_realtime(self, steps: int) -> None:
         """Paced by the wall clock; the last command received is held (zero-order hold)."""
         t0 = time.monotonic()
         while self.step < steps and not self.stop:
-            with self.cond:
-                late = self.active & ~self.answered
-                if self.step > 0 and late.any():
-                    self.deadline_misses += int(late.sum())
-                self.answered[:] = False
             self.publish_state()
             self.publish_sensors()
             next_tick = t0 + (self.step + 1) * self.dt
@@ -186,9 +238,15 @@ class WorldProcess:
                 time.sleep(0.01)
                 t0 = time.monotonic() - (self.step + 1) * self.dt
             with self.cond:
-                tau = np.where(self.active[:, None], self.tau, 0.0)
-            self.core.step(tau, self.active)
-            self.step += 1
+                late = self.active & ~self.answered
+                self.misses += late
+            self.advance()
+
+    def summary(self, steps: int) -> WorldSummary:
+        return WorldSummary(step=self.step, t=self.step * self.dt, steps=steps, complete=self.step >= steps,
+                            mode=self.sc.sim.mode, deadline_misses=int(self.misses.sum()),
+                            deadline_misses_by_robot=[int(v) for v in self.misses], published=dict(self.published),
+                            failed=sorted(self.failed), rejected=self.node.rejected)
 
     def run(self) -> int:
         if not self.wait_start():
@@ -196,44 +254,25 @@ class WorldProcess:
         steps = self.sc.sim.steps
         self.node.event("info", "run_started", f"world running {self.n} robot(s), {steps} steps, "
                         f"{self.sc.sim.mode} mode")
-        if self.sc.sim.mode == "lockstep":
+        if self.lockstep:
             self.run_lockstep(steps)
         else:
             self.run_realtime(steps)
         if self.step >= steps:
             self.publish_state()  # the final state, step == steps
+        summary = self.summary(steps)
+        self.pub_summary.put(codec.encode(summary))
+        if summary.complete:
             self.node.event("info", "run_complete",
-                            f"world finished {steps} steps; deadline misses: {self.deadline_misses}; "
-                            f"failed robots: {sorted(self.failed) or 'none'}", step=self.step)
+                            f"world finished {steps} steps; deadline misses: {summary.deadline_misses}; "
+                            f"failed robots: {summary.failed or 'none'}", step=self.step)
             # wait for the coordinator's stop so nothing is cut before the recorder has it
-            self.stopped_by_control.wait(30.0)
+            self.stop.wait(30.0)
         return 0
 
     def close(self) -> None:
-        try:
-            self._alive_sub.undeclare()
-        except Exception:
-            pass
+        pass
 
 
 def run(args) -> int:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s world %(levelname)s %(message)s")
-    stop = StopFlag()
-    node = Node(BusOptions.from_args(args), "world")
-    proc = None
-    try:
-        try:
-            scenario = from_json(node.fetch_config(stop=stop))
-        except (TimeoutError, ScenarioError) as exc:
-            log.error("%s", exc)
-            return 2
-        proc = WorldProcess(node, scenario, stop)
-        node.announce()
-        missing = node.ready(expected_processes(scenario), stop=stop)
-        if missing:
-            log.warning("still not seeing %s; starting anyway", ", ".join(missing))
-        return proc.run()
-    finally:
-        if proc is not None:
-            proc.close()
-        node.close()
+    return run_process(args, "world", 0, WorldProcess)

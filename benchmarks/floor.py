@@ -1,0 +1,161 @@
+"""The zenoh floor of a lockstep step: the run's process shape with no simulation work.
+
+One world process and N robot processes, each its own OS process meshed over loopback
+(peer mode, multicast scouting off). Each step the world publishes one ~150-byte message
+per robot; each robot answers with one ~200-byte message from a direct callback; the
+world goes on once all N answers are in.
+
+- bare: just that.
+- platoon: also what the mission needs: each robot receives its predecessor's answer
+  (the ring) and one more process (a naive recorder) subscribes to everything.
+
+`floor_steps_per_s(n, platoon=True)` returns steps per second; `python benchmarks/floor.py
+N` prints both floors. Used by benchmarks/realtime_factor.py to put `platoon run` against
+what zenoh itself needs, measured in the same sitting.
+"""
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+PAYLOAD_IN = b'{"step":0,"t":0.0,' + b'"x":0.123456789,' * 8 + b'"pad":1}'  # ~150 bytes
+PAYLOAD_OUT = b'{"step":0,"t":0.0,' + b'"x":0.123456789,' * 11 + b'"pad":1}'  # ~200 bytes
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _session(listen: str | None, connect: list[str]):
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps([listen] if listen else ["tcp/127.0.0.1:0"]))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    return zenoh.open(conf)
+
+
+def _direct(fn):
+    import zenoh
+
+    return zenoh.handlers.Callback(fn, indirect=False)
+
+
+def robot_main(ns: str, connect: str, rid: int, n: int, platoon: bool) -> None:
+    import zenoh
+
+    s = _session(None, [connect])
+    pub = s.declare_publisher(f"{ns}/robot/{rid}/out")
+    subs = [s.declare_subscriber(f"{ns}/robot/{rid}/in", _direct(lambda sample: pub.put(PAYLOAD_OUT)))]
+    if platoon and n > 1:
+        pred = n if rid == 1 else rid - 1
+        subs.append(s.declare_subscriber(f"{ns}/robot/{pred}/out", _direct(lambda sample: None)))
+    token = s.liveliness().declare_token(f"{ns}/alive/robot/{rid}")
+    sys.stdin.read()  # until the parent closes our stdin
+    for sub in subs:
+        sub.undeclare()
+    token.undeclare()
+    pub.undeclare()
+    s.close()
+    del zenoh
+
+
+def recorder_main(ns: str, connect: str) -> None:
+    s = _session(None, [connect])
+    count = [0]
+
+    def on(sample) -> None:
+        count[0] += 1
+        sample.payload.to_bytes()
+
+    sub = s.declare_subscriber(f"{ns}/**", _direct(on))
+    token = s.liveliness().declare_token(f"{ns}/alive/recorder/0")
+    sys.stdin.read()
+    sub.undeclare()
+    token.undeclare()
+    s.close()
+
+
+def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: int = 100) -> float:
+    """Lockstep steps per second of the floor for `n` robots (world in this process)."""
+    ns = f"floor{_free_port()}"
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    world = _session(ep, [])
+    cond = threading.Condition()
+    answered = [0]
+
+    def on_answer(sample) -> None:
+        sample.payload.to_bytes()
+        with cond:
+            answered[0] += 1
+            if answered[0] >= n:
+                cond.notify()
+
+    sub = world.declare_subscriber(f"{ns}/robot/*/out", _direct(on_answer))
+    pubs = [world.declare_publisher(f"{ns}/robot/{i}/in") for i in range(1, n + 1)]
+    alive = set()
+    live = world.liveliness().declare_subscriber(f"{ns}/alive/**", lambda s: alive.add(str(s.key_expr)))
+    kids = []
+    try:
+        roles = [["robot", str(i)] for i in range(1, n + 1)] + ([["recorder", "0"]] if platoon else [])
+        for role in roles:
+            kids.append(subprocess.Popen([sys.executable, __file__, "--child", ns, ep, str(n),
+                                          "1" if platoon else "0", *role], stdin=subprocess.PIPE))
+        deadline = time.monotonic() + 120
+        while len(alive) < len(roles) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5 + 0.02 * n)  # let the peers mesh
+        t0 = None
+        for k in range(steps + warmup):
+            if k == warmup:
+                t0 = time.perf_counter()
+            with cond:
+                answered[0] = 0
+            for p in pubs:
+                p.put(PAYLOAD_IN)
+            with cond:
+                if not cond.wait_for(lambda: answered[0] >= n, timeout=10):
+                    raise RuntimeError(f"floor: only {answered[0]} of {n} answers at step {k}")
+        return steps / (time.perf_counter() - t0)
+    finally:
+        for kid in kids:
+            try:
+                kid.stdin.close()
+            except OSError:
+                pass
+        for kid in kids:
+            try:
+                kid.wait(10)
+            except subprocess.TimeoutExpired:
+                kid.kill()
+        live.undeclare()
+        sub.undeclare()
+        for p in pubs:
+            p.undeclare()
+        world.close()
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--child":
+        ns, ep, n, platoon, role, rid = sys.argv[2:8]
+        if role == "robot":
+            robot_main(ns, ep, int(rid), int(n), platoon == "1")
+        else:
+            recorder_main(ns, ep)
+        return
+    for n in [int(a) for a in sys.argv[1:]] or [3]:
+        print(json.dumps({"robots": n, "bare_floor_steps_per_s": round(floor_steps_per_s(n, False), 1),
+                          "floor_steps_per_s": round(floor_steps_per_s(n, True), 1)}), flush=True)
+
+
+if __name__ == "__main__":
+    main()

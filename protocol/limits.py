@@ -1,0 +1,156 @@
+"""What a decoded message may say in one run: steps, times, ids and torques that make sense.
+
+Decoding (`protocol.codec`) already rejects wrong types and non-finite numbers; these are
+the checks for meaning, so that a well-formed but absurd message (`step = -5`,
+`t = 1e308`, a torque no motor gives, a robot id not in the run) is rejected and counted
+before it reaches a core, a buffer or the recorder's clock.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from protocol import messages as m
+
+MAX_POSITION = 1e4  # m: a pose further than this from the origin is not a pose of this run
+MAX_WHEEL_ANGLE = 1e8  # rad: ~1e7 wheel turns
+MAX_COUNTS = 1 << 48
+MAX_TEXT = 4096
+
+
+@dataclass(frozen=True)
+class RunLimits:
+    steps: int  # the scenario's steps; a run's messages have 0 <= step <= steps
+    dt: float  # control period
+    robots: int  # ids are 1..robots
+    peak_torque: float  # N m: the motor's peak (the command a robot may send)
+    slack_s: float = 60.0  # s beyond the end that events and camera frames may still carry
+
+    @classmethod
+    def from_scenario(cls, sc) -> "RunLimits":
+        return cls(steps=sc.sim.steps, dt=sc.sim.control_period, robots=sc.robots.count,
+                   peak_torque=sc.params.motor_peak_torque)
+
+    @property
+    def end_t(self) -> float:
+        return self.steps * self.dt
+
+    # ------------------------------------------------------------------ pieces
+    def _step(self, step: int, t: float) -> str | None:
+        if not 0 <= step <= self.steps:
+            return f"step {step} is outside this run (0..{self.steps})"
+        if abs(t - step * self.dt) > 1e-6 + 1e-9 * abs(t):
+            return f"t = {t!r} does not match step {step} (expected {step * self.dt:.6f} s)"
+        return None
+
+    def _time(self, name: str, t: float) -> str | None:
+        if not 0 <= t <= self.end_t + self.slack_s:
+            return f"`{name}` = {t!r} s is outside this run (0..{self.end_t:g} s)"
+        return None
+
+    def _id(self, rid: int) -> str | None:
+        if not 1 <= rid <= self.robots:
+            return f"robot id {rid} is not in this run (1..{self.robots})"
+        return None
+
+    def _pose(self, x: float, y: float) -> str | None:
+        if abs(x) > MAX_POSITION or abs(y) > MAX_POSITION:
+            return f"position ({x:g}, {y:g}) is more than {MAX_POSITION:g} m from the origin"
+        return None
+
+    def _torque(self, *taus: float) -> str | None:
+        limit = self.peak_torque * (1 + 1e-9)
+        for tau in taus:
+            if abs(tau) > limit:
+                return f"torque {tau:g} N m exceeds the motor's peak ({self.peak_torque:g} N m)"
+        return None
+
+    # ------------------------------------------------------------------ messages
+    def check(self, msg) -> str | None:
+        """None when `msg` makes sense in this run, else what is wrong (one line)."""
+        fn = _CHECKS.get(type(msg))
+        return fn(self, msg) if fn is not None else None
+
+    def _state(self, s: m.State) -> str | None:
+        return (self._step(s.step, s.t) or self._torque(s.tau_r, s.tau_l) or self._pose(s.x, s.y)
+                or self._pose(s.x_ref, s.y_ref) or self._torque(s.tau_r_raw, s.tau_l_raw)
+                or (None if 0 <= s.tau_limit <= 10 * self.peak_torque else f"tau_limit {s.tau_limit:g} N m")
+                or (None if abs(s.encoder_r) < MAX_COUNTS and abs(s.encoder_l) < MAX_COUNTS
+                    else "encoder counts out of range")
+                or (None if 0 <= s.mu_estimate <= 10 else f"mu_estimate {s.mu_estimate:g} is not a friction coefficient")
+                or (None if s.seq >= 0 else f"seq {s.seq} < 0"))
+
+    def _sensors(self, s: m.Sensors) -> str | None:
+        err = self._step(s.step, s.t)
+        if err:
+            return err
+        if abs(s.wheel_angle_r) > MAX_WHEEL_ANGLE or abs(s.wheel_angle_l) > MAX_WHEEL_ANGLE:
+            return "wheel angle out of range"
+        for rid in s.failed:
+            err = self._id(rid)
+            if err:
+                return f"`failed`: {err}"
+        for fix in s.camera:
+            if fix.frame < 0 or not 0 <= fix.t_capture <= s.t + 1e-9:
+                return f"camera fix of frame {fix.frame} at t_capture {fix.t_capture!r} is not before t = {s.t!r}"
+            err = self._pose(fix.x, fix.y)
+            if err:
+                return err
+        return None
+
+    def _cmd(self, c: m.Cmd) -> str | None:
+        return self._step(c.step, c.t) or self._torque(c.tau_r, c.tau_l)
+
+    def _pose_msg(self, p: m.Pose) -> str | None:
+        return self._step(p.step, p.t) or self._pose(p.x, p.y)
+
+    def _status(self, s: m.Status) -> str | None:
+        return self._step(s.step, s.t)
+
+    def _clock(self, c: m.Clock) -> str | None:
+        return self._step(c.step, c.t)
+
+    def _truth(self, tr: m.Truth) -> str | None:
+        err = self._step(tr.step, tr.t)
+        if err:
+            return err
+        for r in tr.robots:
+            err = self._id(r.id) or self._pose(r.x, r.y)
+            if err:
+                return err
+        return None
+
+    def _camera(self, c: m.CameraPoses) -> str | None:
+        err = self._time("t", c.t) or self._time("t_capture", c.t_capture)
+        if err:
+            return err
+        if c.frame < 0 or c.seq < 0:
+            return f"frame {c.frame} / seq {c.seq} < 0"
+        if c.t_capture > c.t + 1e-9:
+            return f"t_capture {c.t_capture!r} is after t {c.t!r}"
+        for r in c.robots:
+            err = self._id(r.id) or self._pose(r.x, r.y)
+            if err:
+                return err
+        return None
+
+    def _control(self, c: m.Control) -> str | None:
+        return self._time("t", c.t)
+
+    def _event(self, e: m.Event) -> str | None:
+        if len(e.message) > MAX_TEXT or len(e.kind) > 64 or len(e.source) > 64:
+            return "event text too long"
+        return self._time("t", e.t) or (None if e.robot == 0 else self._id(e.robot)) \
+            or (None if -1 <= e.step <= self.steps else f"step {e.step} is outside this run")
+
+    def _summary(self, s: m.WorldSummary) -> str | None:
+        if not 0 <= s.step <= self.steps or s.steps != self.steps:
+            return f"summary for step {s.step} of {s.steps} does not fit this run ({self.steps} steps)"
+        return None
+
+
+_CHECKS = {
+    m.State: RunLimits._state, m.Sensors: RunLimits._sensors, m.Cmd: RunLimits._cmd,
+    m.Pose: RunLimits._pose_msg, m.Status: RunLimits._status, m.Clock: RunLimits._clock,
+    m.Truth: RunLimits._truth, m.CameraPoses: RunLimits._camera, m.Control: RunLimits._control,
+    m.Event: RunLimits._event, m.WorldSummary: RunLimits._summary,
+}

@@ -1,0 +1,61 @@
+"""What a recording should hold and what it lacks, per channel.
+
+The world's end-of-run `world/summary` says how many messages it published on each of
+its channels; each robot numbers its states (`seq`). Comparing those with what arrived
+gives the messages lost between the bus and the file, which the recorder writes into the
+file (metadata `completeness`) so that `platoon info` can say what is missing instead of
+calling the file complete. Without a world summary (the world died) truth steps that
+never arrived between the first and the last one are counted instead.
+"""
+from __future__ import annotations
+
+from protocol.keys import Keys
+from protocol.messages import CameraPoses, Clock, Sensors, State, Truth, WorldSummary
+
+WORLD_CHANNELS = ("world/truth", "camera/poses", "sim/clock", "robot/{id}/sensors")
+
+
+class Completeness:
+    def __init__(self, keys: Keys):
+        self.keys = keys
+        self.received: dict[str, int] = {name: 0 for name in WORLD_CHANNELS}
+        self.state_seqs: dict[int, set[int]] = {}
+        self.truth_steps: set[int] = set()
+
+    def on_message(self, key: str, msg) -> None:
+        if isinstance(msg, State):
+            rid = Keys.robot_id(key)
+            if rid is not None:
+                self.state_seqs.setdefault(rid, set()).add(msg.seq)
+        elif isinstance(msg, Truth):
+            self.received["world/truth"] += 1
+            self.truth_steps.add(msg.step)
+        elif isinstance(msg, CameraPoses):
+            self.received["camera/poses"] += 1
+        elif isinstance(msg, Clock):
+            self.received["sim/clock"] += 1
+        elif isinstance(msg, Sensors):
+            self.received["robot/{id}/sensors"] += 1
+
+    def report(self, summary: WorldSummary | None) -> dict:
+        """{"missing": {channel: n}, "missing_total", "world_summary", "complete", ...}."""
+        missing: dict[str, int] = {}
+        if summary is not None:
+            for name in WORLD_CHANNELS:
+                lost = summary.published.get(name, 0) - self.received[name]
+                if lost > 0:
+                    missing[self.keys.key(name)] = lost
+        elif self.truth_steps:
+            lo, hi = min(self.truth_steps), max(self.truth_steps)
+            lost = hi - lo + 1 - len(self.truth_steps)
+            if lost > 0:
+                missing[self.keys.truth] = lost
+        for rid, seqs in sorted(self.state_seqs.items()):
+            lost = max(seqs) + 1 - len(seqs)
+            if lost > 0:
+                missing[self.keys.state(rid)] = lost
+        total = sum(missing.values())
+        return {"missing": missing, "missing_total": total, "world_summary": summary is not None,
+                "run_complete": bool(summary and summary.complete),
+                "deadline_misses": summary.deadline_misses if summary else None,
+                "complete": bool(summary and summary.complete and total == 0)}
