@@ -71,7 +71,8 @@ class Coordinator:
         self.run_wall_s = 0.0
         self.stopping = False
         self.startup_s: float | None = None
-        self.cpu_at_start = 0.0
+        self.cpu_at_start: dict[str, float] = {}
+        self.cpu_by_role: dict[str, float] = {}
         self.run_cpu_s: float | None = None
         self.ready_token = None
         self.rejected: dict[str, dict[str, int]] = {}  # source -> key -> messages it rejected
@@ -213,18 +214,19 @@ def process_age() -> float:
         return time.monotonic() - _T0
 
 
-def cpu_seconds(launcher) -> float:
-    """CPU seconds used so far by this process and every child it launched (from /proc)."""
+def cpu_by_role(launcher) -> dict[str, float]:
+    """CPU seconds used so far by this process and each role of the children (from /proc)."""
     import os
     tck = os.sysconf("SC_CLK_TCK")
-    total = sum(os.times()[:2])
+    out = {"coordinator": sum(os.times()[:2])}
     for c in (launcher.children if launcher else []):
         try:
             fields = open(f"/proc/{c.proc.pid}/stat").read().rsplit(")", 1)[1].split()
-            total += (int(fields[11]) + int(fields[12])) / tck
-        except (OSError, ValueError, IndexError):
-            pass
-    return total
+        except OSError:
+            continue
+        role = "robots" if c.role == "robot" else c.role
+        out[role] = out.get(role, 0.0) + (int(fields[11]) + int(fields[12])) / tck
+    return out
 
 
 def _wait_for_processes(coord: Coordinator, launcher, expected, stop, timeout: float, console) -> None:
@@ -312,7 +314,7 @@ def run(args) -> int:
         coord.control("start")
         coord.started_at = time.monotonic()
         coord.startup_s = process_age()
-        coord.cpu_at_start = cpu_seconds(launcher)
+        coord.cpu_at_start = cpu_by_role(launcher)
         coord.ready_token = node.session.liveliness().declare_token(node.keys.ready("coordinator"))
         kills = sorted((f.t, f.robot) for f in sc.faults if f.kind == "kill")
         children = {c.name: c for c in (launcher.children if launcher else [])}
@@ -340,7 +342,9 @@ def run(args) -> int:
                             stop.set()
             progress.update(task, completed=min(coord.step, steps))
         coord.run_wall_s = time.monotonic() - coord.started_at
-        coord.run_cpu_s = cpu_seconds(launcher) - coord.cpu_at_start
+        now = cpu_by_role(launcher)
+        coord.cpu_by_role = {k: round(v - coord.cpu_at_start.get(k, 0.0), 3) for k, v in now.items()}
+        coord.run_cpu_s = sum(coord.cpu_by_role.values())
         interrupted = bool(stop) and not coord.complete.is_set()
     finally:
         coord.control("stop")
@@ -409,6 +413,7 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
         print(json.dumps({"scenario": sc.name, "contract_version": CONTRACT_VERSION,
                           "complete": coord.complete.is_set() and not interrupted,
                           "steps": coord.step, "run_wall_s": coord.run_wall_s, "run_cpu_s": coord.run_cpu_s,
+                          "cpu_by_role": coord.cpu_by_role,
                           "startup_s": coord.startup_s, "deadline_misses": deadline_misses,
                           "deadline_misses_by_robot": ws.deadline_misses_by_robot if ws is not None else None,
                           "missing": missing, "rejected": coord.rejected,

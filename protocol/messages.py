@@ -12,10 +12,26 @@ from typing import Literal
 import msgspec
 
 
+_astuple = msgspec.structs.astuple
+
+
 def _check_finite(obj: msgspec.Struct) -> None:
-    """Reject non-finite floats anywhere in a flat struct, naming the field."""
-    for name in obj.__struct_fields__:
-        value = getattr(obj, name)
+    """Reject non-finite floats anywhere in a flat struct, naming the field.
+
+    Runs on every message built or decoded, so the common case is one C-level sum: a
+    NaN or an infinity makes `total - total` NaN; only then are the fields looked at.
+    """
+    values = _astuple(obj)
+    total = 0.0
+    try:
+        for value in values:
+            if type(value) is float:
+                total += value
+    except OverflowError:
+        pass
+    if total - total == 0.0:
+        return
+    for name, value in zip(obj.__struct_fields__, values):
         if type(value) is float and not math.isfinite(value):
             raise ValueError(f"field `{name}` is not a finite number ({value!r})")
 

@@ -78,6 +78,34 @@ EDGE_MARGIN = 0.25  # of the camera window: the slide must be seen this long bef
 RESIDUAL_MAX = 0.6  # counts; rms residual of the force fit above which a slide window is not used
 
 
+def _quadratic_fit(ts: list[float], ys: list[float]) -> tuple[float, float, float]:
+    """Least-squares y = c2 u^2 + c1 u + c0 with u = t - mean(t) (normal equations, Cramer)."""
+    n = len(ts)
+    tm = sum(ts) / n
+    ym = sum(ys) / n
+    s2 = s3 = s4 = sy = suy = su2y = 0.0
+    for t, y in zip(ts, ys):
+        u = t - tm
+        u2 = u * u
+        dy = y - ym
+        s2 += u2
+        s3 += u2 * u
+        s4 += u2 * u2
+        suy += u * dy
+        su2y += u2 * dy
+    # with centred u and y: sum(u) = 0, sum(dy) = 0; unknowns c2, c1 and c0' (offset of dy)
+    # [s4 s3 s2][c2]   [su2y]
+    # [s3 s2 0 ][c1] = [suy ]
+    # [s2 0  n ][c0']  [0   ]
+    det = s4 * (s2 * n) - s3 * (s3 * n) + s2 * (0.0 - s2 * s2)
+    if det == 0.0:
+        return 0.0, 0.0, ym
+    d2 = su2y * (s2 * n) - s3 * (suy * n) + s2 * (0.0 - s2 * 0.0)
+    d1 = s4 * (suy * n) - su2y * (s3 * n) + s2 * (0.0 - suy * s2)
+    d0 = s4 * (s2 * 0.0 - 0.0 * suy) - s3 * (s3 * 0.0 - 0.0 * su2y) + s2 * (s3 * suy - s2 * su2y)
+    return d2 / det, d1 / det, ym + d0 / det
+
+
 @dataclass(frozen=True)
 class SlipEval:
     t: float  # centroid of the camera frames used
@@ -196,7 +224,7 @@ class FrictionEstimator:
         ph = float(cam[:, 3].mean())
         c, s = math.cos(ph), math.sin(ph)
         v, v_lat = c * vx + s * vy, -s * vx + c * vy
-        enc = np.asarray(self._enc)
+        enc = np.asarray(self._enc_since(float(ts[0])))
         rate_r = slope(np.interp(ts, enc[:, 0], enc[:, 1]))
         rate_l = slope(np.interp(ts, enc[:, 0], enc[:, 2]))
         surf_r, surf_l = self.r * rate_r, self.r * rate_l
@@ -206,30 +234,49 @@ class FrictionEstimator:
             sigma=self.noise_xy / math.sqrt(S),
             moving_r=max(abs(surf_r), abs(ground_r)) > V_MIN, moving_l=max(abs(surf_l), abs(ground_l)) > V_MIN)
 
+    def _enc_since(self, t0: float, inclusive: bool = False) -> list[list[float]]:
+        """Encoder rows from t0 on, oldest first (with one row before t0 unless `inclusive`,
+        so that interpolation at t0 sees both sides). A scan from the newest end: the
+        window is a few tenths of a second of the two seconds kept, and this runs on every
+        camera frame, so converting the whole history each time would dominate a step."""
+        out = []
+        for row in reversed(self._enc):
+            if row[0] < t0:
+                if not inclusive:
+                    out.append(row)
+                break
+            out.append(row)
+        out.reverse()
+        return out
+
     def _threshold(self, ev: SlipEval) -> float:
         return max(self.threshold, NOISE_SIGMAS * ev.sigma)
 
     def mean_force(self, t0: float, t1: float, wheel: int) -> tuple[float, float] | None:
         """Mean longitudinal ground force on a wheel (0 right, 1 left) over [t0, t1] [N],
         and the rms residual of the fit in counts (about 0.3 when the force was constant)."""
-        rows = [e for e in self._enc if t0 - 1e-9 <= e[0] <= t1 + 1e-9]
+        rows = [e for e in self._enc_since(t0 - 1e-9, inclusive=True) if e[0] <= t1 + 1e-9]
         if len(rows) < 6:
             return None
-        a = np.asarray(rows)
-        ts, theta, tau = a[:, 0], a[:, 1 + wheel], a[:, 3 + wheel]
-        if theta[0] == theta[-1] == theta.min() == theta.max():
+        ts = [e[0] for e in rows]
+        theta = [e[1 + wheel] for e in rows]
+        if theta[0] == theta[-1] == min(theta) == max(theta):
             return None  # not a count: a locked wheel or a dead encoder, nothing to learn
-        h = np.diff(ts)
-        # Omega, G: first and second integral of tau / I_wy from the window start (ZOH torque)
-        acc = tau[:-1] / self.I_wy
-        omega = np.concatenate([[0.0], np.cumsum(acc * h)])
-        G = np.concatenate([[0.0], np.cumsum(omega[:-1] * h + 0.5 * acc * h * h)])
-        psi = theta - G
-        u = ts - ts.mean()
-        coef = np.polyfit(u, psi, 2)
-        resid = psi - np.polyval(coef, u)
-        rms = float(np.sqrt(np.mean(resid * resid))) / self.rad_per_count
-        return float(-2.0 * coef[0] * self.I_wy / self.r), rms
+        # psi = theta - G, with Omega, G the first and second integral of tau / I_wy from the
+        # window start (torque held over each step); plain floats: ~25 rows, called per frame
+        psi = [theta[0]]
+        omega = G = 0.0
+        for i in range(1, len(rows)):
+            h = ts[i] - ts[i - 1]
+            acc = rows[i - 1][3 + wheel] / self.I_wy
+            G += omega * h + 0.5 * acc * h * h
+            omega += acc * h
+            psi.append(theta[i] - G)
+        c2, c1, c0 = _quadratic_fit(ts, psi)
+        tm = sum(ts) / len(ts)
+        resid = [p - (c2 * (t - tm) ** 2 + c1 * (t - tm) + c0) for t, p in zip(ts, psi)]
+        rms = math.sqrt(sum(r * r for r in resid) / len(resid)) / self.rad_per_count
+        return -2.0 * c2 * self.I_wy / self.r, rms
 
     def _learn(self) -> None:
         last = self._evals[-1]

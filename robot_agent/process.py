@@ -35,10 +35,11 @@ class RobotProcess:
         self.core = RobotCore(scenario, rid)
         self.nid = self.core.neighbour_id
         self.limits = RunLimits.from_scenario(scenario)
-        self.cond = threading.Condition()
+        self.lock = threading.RLock()  # held while a step runs: one step at a time, whichever thread
         self.sensors: Sensors | None = None  # the newest sensors not yet answered
         self.neighbour_poses: dict[int, Pose] = {}  # step -> pose, only steps k-1 and k kept
         self.answered_step = -1
+        self.waiting_since = 0.0
         self.seq = 0
         self.neighbour_alive = self.nid is not None
         self.neighbour_lost_reported = False
@@ -52,8 +53,11 @@ class RobotProcess:
             node.watch(k.alive("robot", self.nid), self.on_neighbour_alive)
 
     # ------------------------------------------------------------------ inputs
+    # The step runs in whichever callback completes its inputs (usually the sensors'), on
+    # zenoh's receiving thread: no hand-off to another thread on the critical path. The
+    # main thread only watches the neighbour timeout.
     def on_sensors(self, msg: Sensors, key: str) -> None:
-        with self.cond:
+        with self.lock:
             newest = self.sensors.step if self.sensors is not None else self.answered_step
             if msg.step <= newest:
                 why = f"sensors for step {msg.step} arrived after step {newest}"
@@ -62,12 +66,13 @@ class RobotProcess:
                 if self.sensors is not None:  # skipped (we fell behind): keep its camera fixes
                     msg.camera = self.sensors.camera + msg.camera
                 self.sensors = msg
-                self.cond.notify_all()
+                self.waiting_since = time.monotonic()
+                self.try_step()
         if why:
             self.node.reject(key, why)
 
     def on_neighbour(self, msg: State, key: str) -> None:
-        with self.cond:
+        with self.lock:
             k = self.answered_step + 1 if self.sensors is None else self.sensors.step
             if not k - 1 <= msg.step <= k + 1:
                 why = f"neighbour state for step {msg.step} while this robot is at step {k}"
@@ -77,62 +82,57 @@ class RobotProcess:
                 for old in [s for s in self.neighbour_poses if s < k - 1]:
                     del self.neighbour_poses[old]
                 self.neighbour_alive = True
-                self.cond.notify_all()
+                self.try_step()
         if why and self.lockstep:
             self.node.reject(key, why)
 
     def on_control(self, msg: Control, key: str) -> None:
         if msg.command == "stop":
             self.stop.set()
-            with self.cond:
-                self.cond.notify_all()
 
     def on_neighbour_alive(self, key: str, alive: bool) -> None:
         if not alive:
-            with self.cond:
+            with self.lock:
                 self.neighbour_alive = False
-                self.cond.notify_all()
+                self.try_step()
 
     # ------------------------------------------------------------------ the step
-    def _wait(self, ready, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while not ready():
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or self.stop:
-                return False
-            self.cond.wait(min(remaining, 0.1))
-        return True
+    def try_step(self, timed_out: bool = False) -> None:
+        """Step if the pending sensors have what they need (call with `lock` held)."""
+        sensors = self.sensors
+        if sensors is None or self.stop:
+            return
+        k = sensors.step
+        neighbour = None
+        if self.core.needs_neighbour(k):
+            failed = self.nid in sensors.failed
+            if self.lockstep and not failed:
+                neighbour = self.neighbour_poses.get(k - 1)
+                if neighbour is None and self.neighbour_alive and not timed_out:
+                    return  # wait for it (by step number: determinism)
+            elif not self.lockstep and self.neighbour_poses:
+                neighbour = self.neighbour_poses[max(self.neighbour_poses)]
+            self._report_neighbour(k, neighbour, failed)
+        self.sensors = None
+        self.answered_step = k
+        for frame in self.camera_frames(sensors):
+            self.core.on_camera(frame)
+        self.node.sim_time = sensors.t
+        out = self.core.step(sensors, neighbour)
+        self.pub_state.put(codec.encode(State.from_parts(out.cmd, out.pose, out.status, self.seq)))
+        self.seq += 1
 
-    def take_step(self) -> tuple[Sensors, Pose | None] | None:
-        """Wait for the next sensors and the neighbour's pose they need; None when stopping."""
-        with self.cond:
-            while self.sensors is None and not self.stop:
-                self.cond.wait(0.1)
-            if self.stop:
-                return None
-            sensors, self.sensors = self.sensors, None
-            k = sensors.step
-            neighbour = None
-            if self.core.needs_neighbour(k):
-                failed = self.nid in sensors.failed
-                if self.lockstep and not failed:
-                    got = self._wait(lambda: (k - 1) in self.neighbour_poses or not self.neighbour_alive,
-                                     self.sc.sim.neighbour_timeout)
-                    neighbour = self.neighbour_poses.get(k - 1) if got else None
-                elif not self.lockstep and self.neighbour_poses:
-                    neighbour = self.neighbour_poses[max(self.neighbour_poses)]
-                if neighbour is None and not self.neighbour_lost_reported:
-                    self.neighbour_lost_reported = True
-                    why = "the world lists it as failed" if failed else "no pose from it"
-                    self.node.event("warning", "neighbour_lost",
-                                    f"robot {self.rid} lost its neighbour robot {self.nid} at step {k} ({why}); "
-                                    "tracking the last pose it had", robot=self.rid, step=k)
-                elif neighbour is not None and self.neighbour_lost_reported:
-                    self.neighbour_lost_reported = False
-                    self.node.event("info", "neighbour_back", f"robot {self.rid} has poses from robot "
-                                    f"{self.nid} again at step {k}", robot=self.rid, step=k)
-            self.answered_step = k
-            return sensors, neighbour
+    def _report_neighbour(self, k: int, neighbour: Pose | None, failed: bool) -> None:
+        if neighbour is None and not self.neighbour_lost_reported:
+            self.neighbour_lost_reported = True
+            why = "the world lists it as failed" if failed else "no pose from it"
+            self.node.event("warning", "neighbour_lost",
+                            f"robot {self.rid} lost its neighbour robot {self.nid} at step {k} ({why}); "
+                            "tracking the last pose it had", robot=self.rid, step=k)
+        elif neighbour is not None and self.neighbour_lost_reported:
+            self.neighbour_lost_reported = False
+            self.node.event("info", "neighbour_back", f"robot {self.rid} has poses from robot "
+                            f"{self.nid} again at step {k}", robot=self.rid, step=k)
 
     def camera_frames(self, sensors: Sensors) -> list[CameraPoses]:
         """The fixes inside the sensors as the camera messages the core understands."""
@@ -140,17 +140,12 @@ class RobotProcess:
                             robots=[CameraRobot(id=self.rid, x=f.x, y=f.y, phi=f.phi)]) for f in sensors.camera]
 
     def run(self) -> int:
-        while not self.stop:
-            got = self.take_step()
-            if got is None:
-                break
-            sensors, neighbour = got
-            for frame in self.camera_frames(sensors):
-                self.core.on_camera(frame)
-            self.node.sim_time = sensors.t
-            out = self.core.step(sensors, neighbour)
-            self.pub_state.put(codec.encode(State.from_parts(out.cmd, out.pose, out.status, self.seq)))
-            self.seq += 1
+        """Watch the neighbour timeout until stopped (the steps run in the callbacks)."""
+        timeout = self.sc.sim.neighbour_timeout
+        while not self.stop.wait(0.05):
+            with self.lock:
+                if self.sensors is not None and time.monotonic() - self.waiting_since > timeout:
+                    self.try_step(timed_out=True)
         return 0
 
     def close(self) -> None:

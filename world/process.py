@@ -86,7 +86,8 @@ class WorldProcess:
                 if not self.active[i] and msg.step == current:
                     self.active[i] = rejoined = True
                     self.failed.pop(rid, None)
-                self.cond.notify_all()
+                if not (self.active & ~self.answered).any():
+                    self.cond.notify_all()  # wake the stepping thread once per step, not per robot
         if why is not None:
             self.node.reject(key, why)
         elif rejoined:
