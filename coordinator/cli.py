@@ -21,8 +21,7 @@ examples:
 """
 
 
-class UserError(Exception):
-    """A mistake of the user's (bad file, bad key): printed in one line, exit status 2."""
+from coordinator.errors import UserError  # noqa: E402  (re-exported: `from coordinator.cli import UserError`)
 
 
 def _set_args(p: argparse.ArgumentParser) -> None:
@@ -120,6 +119,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
     p.set_defaults(func=lambda a: __import__("coordinator.router", fromlist=["run"]).run(a))
+
+    p = sub.add_parser("schema", help="the wire contract: its channels, or one message's JSON Schema",
+                       description="Without KEY: every channel of the contract (docs/contract.md). With KEY "
+                                   "(a pattern like robot/{id}/state, or a key like platoon/robot/2/state): "
+                                   "the JSON Schema of its message.")
+    p.add_argument("key", nargs="?", default=None)
+    p.add_argument("--write-doc", action="store_true", help="regenerate docs/contract.md from the code")
+    p.set_defaults(func=lambda a: __import__("coordinator.schema_cmd", fromlist=["run"]).run(a))
 
     p = sub.add_parser("scenarios", help="list the bundled scenarios")
     p.set_defaults(func=lambda a: __import__("coordinator.scenarios", fromlist=["list_cmd"]).list_cmd(a))

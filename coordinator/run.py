@@ -262,7 +262,7 @@ def _progress(console, quiet: bool):
 def run(args) -> int:
     from rich.console import Console
 
-    from coordinator.cli import UserError
+    from coordinator.errors import UserError
     from coordinator.launcher import Launcher
     from coordinator.scenarios import load_scenario
 

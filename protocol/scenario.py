@@ -210,10 +210,11 @@ class Camera(_Section):
 
 
 class Fault(_Section, kw_only=True):
-    kind: Literal["kill", "freeze_encoder", "comm_loss"]
+    kind: Literal["kill", "freeze_encoder", "comm_loss", "stall", "slow"]
     robot: int
     t: float
-    duration: float = 0.0  # for freeze_encoder / comm_loss; 0 = until the end
+    duration: float = 0.0  # for freeze_encoder / comm_loss / slow; 0 = until the end; stall: how long
+    delay: float = 0.0  # slow: wall seconds of extra computing per step
 
 
 class Recorder(_Section):

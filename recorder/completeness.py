@@ -59,3 +59,28 @@ class Completeness:
                 "run_complete": bool(summary and summary.complete),
                 "deadline_misses": summary.deadline_misses if summary else None,
                 "complete": bool(summary and summary.complete and total == 0)}
+
+
+def from_metadata(metadata: dict[str, dict[str, str]]) -> dict | None:
+    """The recorder's completeness report stored in a file's metadata (None: none stored,
+    e.g. a v1 file or a recorder that was killed before it could write it)."""
+    import json
+
+    md = metadata.get("completeness")
+    if not md:
+        return None
+    out = {}
+    for k, v in md.items():
+        try:
+            out[k] = json.loads(v)
+        except ValueError:
+            out[k] = v
+    return out
+
+
+def contract_version(metadata: dict[str, dict[str, str]]) -> int:
+    """The contract version a recording was made with (files without one are v1)."""
+    try:
+        return int(metadata.get("recording", {}).get("contract_version", 1))
+    except ValueError:
+        return 1

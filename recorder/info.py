@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from recorder.completeness import contract_version, from_metadata
 from recorder.reader import RecordingError, RecordingSummary, is_internal, read_scenario, summary
 
 #: Scenario settings worth a line in `info`, as (section, key).
@@ -42,8 +43,11 @@ def _fmt_time(ns: int | None) -> str:
 
 def describe(s: RecordingSummary, scenario: dict | None) -> dict:
     """Everything `info` shows, as plain data (the `--json` output)."""
+    report = from_metadata(s.metadata)
     return {
-        "file": str(s.path), "size_bytes": s.size, "complete": not s.truncated,
+        "file": str(s.path), "size_bytes": s.size,
+        "complete": not s.truncated and (report is None or bool(report.get("complete"))),
+        "contract_version": contract_version(s.metadata), "completeness": report,
         "messages": s.message_count, "start_s": None if s.start_ns is None else s.start_ns / 1e9,
         "end_s": None if s.end_ns is None else s.end_ns / 1e9, "duration_s": s.duration,
         "namespace": s.namespace, "rejected": s.rejected_count,
@@ -57,8 +61,25 @@ def describe(s: RecordingSummary, scenario: dict | None) -> dict:
 
 
 def print_info(s: RecordingSummary, scenario: dict | None, console: Console) -> None:
-    state = "complete" if not s.truncated else "[yellow]cut short (recorder killed?): read up to the last flush[/]"
-    console.print(f"[bold]{escape(str(s.path))}[/]  {s.size / 1e6:.2f} MB, {state}")
+    report = from_metadata(s.metadata)
+    if s.truncated:
+        state = "[yellow]cut short (recorder killed?): read up to the last flush[/]"
+    elif report is not None and not report.get("complete"):
+        state = "[yellow]incomplete[/]"
+    else:
+        state = "complete"
+    console.print(f"[bold]{escape(str(s.path))}[/]  {s.size / 1e6:.2f} MB, {state}, "
+                  f"contract v{contract_version(s.metadata)}")
+    if report is not None:
+        missing = report.get("missing") or {}
+        if missing:
+            console.print("[yellow]missing messages[/] (published but not recorded): "
+                          + escape(", ".join(f"{k} {n}" for k, n in sorted(missing.items()))))
+        if not report.get("run_complete"):
+            console.print("[yellow]the run did not finish[/]" if report.get("world_summary")
+                          else "[yellow]no end-of-run summary from the world (it died, or the run was cut)[/]")
+        if report.get("deadline_misses"):
+            console.print(f"[yellow]deadline misses[/] (real time could not keep up): {report['deadline_misses']}")
     console.print(f"duration (sim): [bold]{s.duration:.3f} s[/]  ({_fmt_time(s.start_ns)} .. {_fmt_time(s.end_ns)}), "
                   f"{s.message_count} messages, namespace {s.namespace or '?'}")
     rec = s.metadata.get("recording", {})

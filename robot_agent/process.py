@@ -41,6 +41,8 @@ class RobotProcess:
         self.answered_step = -1
         self.waiting_since = 0.0
         self.seq = 0
+        self.timing_faults = [f for f in scenario.faults if f.robot == rid and f.kind in ("stall", "slow")]
+        self.stalled: list = []
         self.neighbour_alive = self.nid is not None
         self.neighbour_lost_reported = False
         self.lockstep = scenario.sim.mode == "lockstep"
@@ -115,12 +117,25 @@ class RobotProcess:
             self._report_neighbour(k, neighbour, failed)
         self.sensors = None
         self.answered_step = k
+        self._play_faults(sensors.t)
         for frame in self.camera_frames(sensors):
             self.core.on_camera(frame)
         self.node.sim_time = sensors.t
         out = self.core.step(sensors, neighbour)
         self.pub_state.put(codec.encode(State.from_parts(out.cmd, out.pose, out.status, self.seq)))
         self.seq += 1
+
+    def _play_faults(self, t: float) -> None:
+        """`stall` (stop answering for a while, once) and `slow` (extra time every step):
+        the process is stuck in its step, as a busy or stopped robot computer would be."""
+        for fault in self.timing_faults:
+            if fault.kind == "stall" and t >= fault.t and fault not in self.stalled:
+                self.stalled.append(fault)
+                self.node.event("warning", "fault_injected", f"fault: robot {self.rid} stalls for "
+                                f"{fault.duration:g} s at t={t:.2f} s", robot=self.rid)
+                self.stop.wait(fault.duration)
+            elif fault.kind == "slow" and t >= fault.t and (fault.duration <= 0 or t < fault.t + fault.duration):
+                time.sleep(fault.delay)
 
     def _report_neighbour(self, k: int, neighbour: Pose | None, failed: bool) -> None:
         if neighbour is None and not self.neighbour_lost_reported:

@@ -1,0 +1,34 @@
+"""`platoon schema [KEY]`: the wire contract's channels and each message's JSON Schema."""
+from __future__ import annotations
+
+import json
+
+from coordinator.errors import UserError
+from protocol.contract import DOC, find, message_schema, write_doc
+from protocol.keys import CHANNELS, CONTRACT_VERSION
+
+
+def run(args) -> int:
+    """`platoon schema [KEY]`: the JSON Schema of one channel's message, or the channel list."""
+    if args.write_doc:
+        changed = write_doc()
+        print(f"{DOC}: {'updated' if changed else 'already up to date'}")
+        return 0
+    if not args.key:
+        width = max(len(ch.pattern) for ch in CHANNELS)
+        print(f"contract version {CONTRACT_VERSION}; `platoon schema KEY` prints a message's JSON Schema")
+        for ch in CHANNELS:
+            name = ch.struct.__name__ if ch.struct else "-"
+            flag = "" if ch.current else f"  (v{', v'.join(map(str, ch.versions))} only)"
+            print(f"  {ch.pattern:<{width}}  {name:<13} {ch.publisher} -> {ch.subscribers}{flag}")
+        return 0
+    ch = find(args.key)
+    if ch is None:
+        raise UserError(f"no channel `{args.key}` in the contract; known: "
+                        + ", ".join(c.pattern for c in CHANNELS))
+    sch = message_schema(ch)
+    if sch is None:
+        print(json.dumps({"key": ch.pattern, "doc": ch.doc, "schema": None}, indent=2))
+    else:
+        print(json.dumps(sch, indent=2, sort_keys=True))
+    return 0

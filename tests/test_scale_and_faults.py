@@ -1,0 +1,81 @@
+"""Runs at scale and runs that go wrong: N robots from robots.count alone, a robot that
+stalls and rejoins, a real-time run that cannot keep up and says so."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from tests.conftest import run_platoon
+from tests.runtime_helpers import Run, events, read_mcap
+
+pytestmark = pytest.mark.integration
+
+
+def test_robots_count_alone_runs_thirty_robots_in_a_line(tmp_path):
+    run = Run(tmp_path, "paper-platoon", "robots.count=30", "sim.duration=0.3")
+    code, result, err = run.wait(timeout=240)
+    assert code == 0, err
+    assert result["complete"] and len(result["robots"]) == 30
+    topics = read_mcap(run.mcap)
+    ns = run.namespace
+    first = json.loads(topics[f"{ns}/world/truth"][0][2])
+    xs = [r["x"] for r in first["robots"]]
+    assert xs[0] == pytest.approx(0.6096)  # paper-platoon's leader, the others behind at the spacing
+    assert all(a - b == pytest.approx(0.6096) for a, b in zip(xs, xs[1:]))
+    assert all(len(topics[f"{ns}/robot/{i}/state"]) == 30 for i in range(1, 31))
+    assert result["missing"] == {}
+
+
+def test_a_stalled_robot_is_failed_alone_and_rejoins(tmp_path):
+    """Robot 2 stops answering for 1.5 s (lockstep timeout 1 s): only it is failed, its
+    follower goes on without waiting for it, and it rejoins when it answers again."""
+    run = Run(tmp_path, "paper-platoon", "sim.duration=8.0", "sim.lockstep_timeout=1.0",
+              "faults=[{kind=\"stall\", robot=2, t=1.0, duration=1.5}]")
+    code, result, err = run.wait(timeout=120)
+    assert result["complete"], err
+    topics = read_mcap(run.mcap)
+    evs = events(topics, run.namespace)
+    failed = {e["robot"] for e in evs if e["kind"] == "robot_failed"}
+    assert failed == {2}, [e["message"] for e in evs]
+    rejoined = [e for e in evs if e["kind"] == "robot_rejoined"]
+    assert rejoined and rejoined[0]["robot"] == 2
+    # robot 3 answered every step: nobody waited on the stalled robot longer than the world did
+    assert len(topics[f"{run.namespace}/robot/3/state"]) == 800
+    # after rejoining, robot 2 is driven again: the last truth shows it active
+    last = json.loads(topics[f"{run.namespace}/world/truth"][-1][2])
+    assert [r["active"] for r in last["robots"]] == [True, True, True]
+    assert code == 1  # a robot failed during the run: the exit status says so
+
+
+def test_realtime_run_that_cannot_keep_up_reports_misses_and_what_is_missing(tmp_path):
+    run = Run(tmp_path, "paper-platoon", "sim.duration=1.0", "sim.mode=\"realtime\"",
+              "faults=[{kind=\"slow\", robot=3, t=0.2, delay=0.025}]")
+    code, result, err = run.wait(timeout=120)
+    assert code == 0, err
+    assert result["deadline_misses"] >= 20, result["deadline_misses"]
+    by_robot = result["deadline_misses_by_robot"]
+    assert by_robot[2] == max(by_robot) and by_robot[2] >= 20
+    assert isinstance(result["missing"], dict)  # per channel; nothing is lost between bus and file
+    info = run_platoon("info", str(run.mcap), "--json")
+    described = json.loads(info.stdout)
+    assert described["completeness"]["deadline_misses"] == result["deadline_misses"]
+    text = run_platoon("info", str(run.mcap)).stdout
+    assert "deadline misses" in text
+
+
+def test_truncated_truth_counts_as_missing_in_the_completeness_report():
+    from protocol.keys import Keys
+    from protocol.messages import Truth, WorldSummary
+    from recorder.completeness import Completeness
+
+    c = Completeness(Keys("ns"))
+    for step in (0, 1, 2, 5):
+        c.on_message("ns/world/truth", Truth(step=step, t=step * 0.01, robots=[]))
+    summary = WorldSummary(step=5, t=0.05, steps=5, complete=True, mode="lockstep",
+                           published={"world/truth": 6})
+    report = c.report(summary)
+    assert report["missing"] == {"ns/world/truth": 2} and not report["complete"]
+    assert c.report(None)["missing"] == {"ns/world/truth": 2}  # from step gaps without a summary
+    assert math.isfinite(report["missing_total"])
