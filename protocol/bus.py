@@ -1,7 +1,7 @@
 """Zenoh session setup shared by every process: endpoints, namespace, config fetch.
 
 The only module that builds a zenoh config, so every process agrees on scouting,
-endpoints and environment variables (DESIGN.md section 3, "Endpoints").
+endpoints and environment variables (docs/runtime.md, "Endpoints").
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""MCAP recorder, reader, info and replay of a platoon run (DESIGN.md section 7).
+"""MCAP recorder, reader, info and replay of a platoon run (docs/recording.md).
 
 - `recorder.mcap_writer`: thread-safe MCAP writer with zstd chunks flushed on a wall-clock
   interval, so a killed recorder loses at most the last interval.

@@ -5,7 +5,7 @@ a `RunSummary` fed with every truth/pose/status/camera/event message in file ord
 same accumulator `platoon run` prints from, so the tables agree), and per-robot time
 series as numpy arrays for the plots (`recorder.plots`).
 
-Only `protocol` and the recorder's own modules are imported here (DESIGN.md section 2).
+Only `protocol` and the recorder's own modules are imported here (world, robot_agent and recorder never import each other; docs/runtime.md).
 """
 from __future__ import annotations
 
