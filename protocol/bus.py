@@ -26,6 +26,7 @@ ENV_MODE = "PLATOON_ZENOH_MODE"
 ENV_CONFIG = "PLATOON_ZENOH_CONFIG"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 CLIENT_CONNECT_TIMEOUT_MS = 60000
+MAX_REJECT_KEYS = 256  # distinct keys counted one by one; the rest are counted together
 REJECT_EVENTS_PER_KEY = 5  # rejected messages reported one by one per key; the rest only counted
 # publisher `express` (skip zenoh's batching queue); measured in docs/runtime.md
 EXPRESS = os.environ.get("PLATOON_ZENOH_EXPRESS", "1") == "1"
@@ -298,6 +299,8 @@ class Node:
         """Count a bad message; report the first few per key one by one (a flood stays cheap)."""
         with self._lock:
             self.rejected += 1
+            if key not in self.rejected_by_key and len(self.rejected_by_key) >= MAX_REJECT_KEYS:
+                key = f"{self.keys.ns}/(other keys)"  # a flood of made-up keys stays bounded
             n = self.rejected_by_key[key] = self.rejected_by_key.get(key, 0) + 1
         if n <= REJECT_EVENTS_PER_KEY:
             more = " (further ones on this key are only counted)" if n == REJECT_EVENTS_PER_KEY else ""

@@ -43,7 +43,7 @@ class Sim(_Section):
     seed: int = 1
     control_period: float = 0.01  # 100 Hz control
     physics_substep: float = 0.001  # 1 ms physics
-    lockstep_timeout: float = 3.0  # wall seconds the world waits for a cmd before failing a robot
+    lockstep_timeout: float = 3.0  # wall s the world waits for a robot's state (real time: how long it may be silent) before failing it
     neighbour_timeout: float = 5.0  # wall seconds a robot waits for its neighbour's state
     on_robot_failure: Literal["continue", "abort"] = "continue"
     failed_robot: Literal["brake", "coast"] = "brake"  # what the world does with a failed robot's wheels

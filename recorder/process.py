@@ -35,6 +35,9 @@ from recorder.mcap_writer import (LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSI
                                   REJECTED_SUFFIX, RecordingWriter, message_schema, schema_name)
 
 STOP_GRACE = 0.5  # wall seconds to wait for stragglers after a `stop` command
+MAX_REJECTED_PAYLOAD = 4096  # bytes of a rejected payload kept in the file
+MAX_UNKNOWN_KEYS = 64  # keys outside the contract kept as channels; beyond that rejected
+MAX_REJECT_KEYS = 256  # distinct keys counted one by one in the rejected totals
 MAX_LOG_NS = (1 << 63) - 1
 
 _json_any = msgspec.json.Decoder()
@@ -68,6 +71,7 @@ class Recorder:
         self.sim_time = 0.0
         self.rejected = 0
         self.rejected_by_key: dict[str, int] = {}
+        self.unknown_keys = 0
         self.skipped = 0
         self.world_summary: WorldSummary | None = None
         self.stop_requested_at: float | None = None  # monotonic time a `stop` command arrived
@@ -101,6 +105,11 @@ class Recorder:
         w = self.writer
         with w.lock:
             kind = self._kind(key)
+            if kind is not None and self.limits is not None:
+                rid = Keys.robot_id(key)
+                if rid is not None and not 1 <= rid <= self.limits.robots:
+                    self._reject(key, f"no robot {rid} in this run (1..{self.limits.robots})", data, wall_ns)
+                    return
             if kind is not None:
                 try:
                     msg = codec.decode(data, kind)
@@ -125,7 +134,10 @@ class Recorder:
                 elif isinstance(msg, Control) and msg.command == "stop" and self.stop_requested_at is None:
                     self.stop_requested_at = time.monotonic()
                 return
-            # a key without a known type: keep it if it is JSON at all
+            # a key without a known type: keep it if it is JSON at all (on a bounded number of keys)
+            if not w.has_channel(key) and self.unknown_keys >= MAX_UNKNOWN_KEYS:
+                self._reject(key, f"more than {MAX_UNKNOWN_KEYS} keys outside the contract", data, wall_ns)
+                return
             try:
                 value = _json_any.decode(data)
             except (msgspec.DecodeError, ValueError) as exc:
@@ -133,12 +145,19 @@ class Recorder:
                 return
             t = value.get("t") if isinstance(value, dict) else None
             log_ns = self.ns_time(t if _finite_number(t) else self.sim_time)
+            if not w.has_channel(key):
+                self.unknown_keys += 1
             w.write(key, log_ns, wall_ns, data, "json", PERMISSIVE_SCHEMA)
 
     def _reject(self, key: str, reason: str, data: bytes, wall_ns: int) -> None:
         self.rejected += 1
-        self.rejected_by_key[key] = self.rejected_by_key.get(key, 0) + 1
-        record = {"key": key, "reason": reason, "payload": data.decode("utf-8", errors="replace")}
+        counted = key if key in self.rejected_by_key or len(self.rejected_by_key) < MAX_REJECT_KEYS \
+            else f"{self.keys.ns}/(other keys)"
+        self.rejected_by_key[counted] = self.rejected_by_key.get(counted, 0) + 1
+        text = data[:MAX_REJECTED_PAYLOAD].decode("utf-8", errors="replace")
+        if len(data) > MAX_REJECTED_PAYLOAD:
+            text += f"... ({len(data)} bytes in all)"
+        record = {"key": key, "reason": reason, "payload": text}
         self.writer.write(self.rejected_topic, self.ns_time(self.sim_time), wall_ns, _enc.encode(record),
                           "platoon.Rejected", REJECTED_SCHEMA)
 

@@ -23,6 +23,8 @@ from protocol.scenario import Scenario
 from protocol.shell import run_process
 from robot_agent.core import RobotCore
 
+STARVED_AFTER = 0.5  # s without sensors after which a jump ahead in steps is a rejoin, not a forgery
+
 
 class RobotProcess:
     def __init__(self, node: Node, scenario: Scenario, rid: int, stop: StopFlag):
@@ -40,6 +42,7 @@ class RobotProcess:
         self.neighbour_poses: dict[int, Pose] = {}  # step -> pose, only steps k-1 and k kept
         self.answered_step = -1
         self.waiting_since = 0.0
+        self.last_sensors = time.monotonic()
         self.seq = 0
         self.timing_faults = [f for f in scenario.faults if f.robot == rid and f.kind in ("stall", "slow")]
         self.stalled: list = []
@@ -61,9 +64,15 @@ class RobotProcess:
     def on_sensors(self, msg: Sensors, key: str) -> None:
         with self.lock:
             newest = self.sensors.step if self.sensors is not None else self.answered_step
+            starved = time.monotonic() - self.last_sensors > STARVED_AFTER
             if msg.step <= newest:
                 why = f"sensors for step {msg.step} arrived after step {newest}"
+            elif self.lockstep and msg.step > newest + 1 and not starved and newest >= 0:
+                # in lockstep the world sends step k+1 only after our answer to k: a jump is
+                # forged, unless we were cut off for a while (then we rejoin where it is)
+                why = f"sensors for step {msg.step} while this robot is at step {newest}"
             else:
+                self.last_sensors = time.monotonic()
                 why = None
                 if self.sensors is not None:  # skipped (we fell behind): keep its camera fixes
                     msg.camera = self.sensors.camera + msg.camera

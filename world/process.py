@@ -241,6 +241,10 @@ class WorldProcess:
             with self.cond:
                 late = self.active & ~self.answered
                 self.misses += late
+                silent_for = (self.step - self.last_answer) * self.dt  # sim s = wall s in real time
+                silent = [i + 1 for i in np.flatnonzero(self.active & (silent_for > self.sc.sim.lockstep_timeout))]
+            for rid in silent:
+                self.fail(rid, f"no state for {self.sc.sim.lockstep_timeout:g} s")
             self.advance()
 
     def summary(self, steps: int) -> WorldSummary:
