@@ -444,7 +444,9 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
         console.print("[yellow]interrupted[/]: the run was stopped before the end")
         return 130
     if summary.any_failed or crashed:
-        names = sorted({f"robot {r.id}" for r in summary.robots.values() if r.failed})
+        status = {f"robot {c.rid}": c.proc.returncode for c in crashed if c.role == "robot"}
+        names = sorted(f"{n} (exit status {status[n]})" if n in status else n
+                       for n in {f"robot {r.id}" for r in summary.robots.values() if r.failed})
         console.print(f"[red]failed components[/]: {', '.join(names) or 'see the log above'}")
         return 1
     return 0
