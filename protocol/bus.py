@@ -27,9 +27,10 @@ ENV_CONFIG = "PLATOON_ZENOH_CONFIG"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 CLIENT_CONNECT_TIMEOUT_MS = 60000
 MAX_REJECT_KEYS = 256  # distinct keys counted one by one; the rest are counted together
-REJECT_EVENTS_PER_KEY = 5  # rejected messages reported one by one per key; the rest only counted
+REJECT_EVENTS_PER_KEY = 5
+TX_QUEUE_BATCHES = 16  # zenoh's tx queue for data, in 64 kB batches per link (zenoh's default: 2)  # rejected messages reported one by one per key; the rest only counted
 # publisher `express` (skip zenoh's batching queue); measured in docs/runtime.md
-EXPRESS = os.environ.get("PLATOON_ZENOH_EXPRESS", "1") == "1"
+EXPRESS = os.environ.get("PLATOON_ZENOH_EXPRESS", "0") == "1"
 
 
 def _split_env(name: str) -> list[str]:
@@ -86,6 +87,9 @@ class BusOptions:
     def zenoh_config(self) -> zenoh.Config:
         conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
+        # room for bursts (a 30-robot step is ~30 kB of truth and sensors) before a link is
+        # "congested": 16 batches instead of 2 for data (docs/runtime.md, "What went missing")
+        conf.insert_json5("transport/link/tx/queue/size/data", str(TX_QUEUE_BATCHES))
         if not self.scouting:
             conf.insert_json5("scouting/multicast/enabled", "false")
         if self.listen:
@@ -231,10 +235,17 @@ class Node:
         self.ready_token = self.session.liveliness().declare_token(self.keys.ready(self.role, self.rid))
         return [n for n in want if n not in seen]
 
-    def publisher(self, key: str):
-        """A publisher that blocks rather than drops when the link is congested (no silent loss)."""
-        pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                             express=EXPRESS)
+    def publisher(self, key: str, block: bool = False):
+        """A publisher; `block`: wait for room when a link is congested instead of dropping.
+
+        Per-step control traffic (sensors, states) drops for a congested link: a robot
+        behind a cut link must not stall the world or its neighbours, and a stale sensor
+        is worth nothing. The world's record of the run (truth, camera, clock, summary)
+        blocks: nothing of it is lost on the way to the recorder. Whatever is still lost
+        is counted in the recording's completeness report.
+        """
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        pub = self.session.declare_publisher(key, congestion_control=cc, express=EXPRESS)
         self._declared.append(pub)
         return pub
 

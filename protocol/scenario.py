@@ -44,7 +44,7 @@ class Sim(_Section):
     control_period: float = 0.01  # 100 Hz control
     physics_substep: float = 0.001  # 1 ms physics
     lockstep_timeout: float = 3.0  # wall s the world waits for a robot's state (real time: how long it may be silent) before failing it
-    neighbour_timeout: float = 5.0  # wall seconds a robot waits for its neighbour's state
+    neighbour_timeout: float = 1.5  # wall s a robot waits for its neighbour's state (< lockstep_timeout)
     on_robot_failure: Literal["continue", "abort"] = "continue"
     failed_robot: Literal["brake", "coast"] = "brake"  # what the world does with a failed robot's wheels
     startup_timeout: float = 30.0  # wall seconds to wait for every process to come up
@@ -52,6 +52,10 @@ class Sim(_Section):
     def check(self) -> None:
         _positive(self, "duration", "control_period", "physics_substep", "lockstep_timeout",
                   "neighbour_timeout", "startup_timeout")
+        if self.neighbour_timeout >= self.lockstep_timeout:
+            raise ValueError(f"`neighbour_timeout` ({self.neighbour_timeout:g} s) must be shorter than "
+                             f"`lockstep_timeout` ({self.lockstep_timeout:g} s): a follower must give up on a "
+                             "silent predecessor before the world gives up on the follower")
         ratio = self.control_period / self.physics_substep
         if abs(ratio - round(ratio)) > 1e-6:
             raise ValueError("`control_period` must be a whole multiple of `physics_substep`")

@@ -34,7 +34,8 @@ from recorder.foxglove import FoxgloveDeriver
 from recorder.mcap_writer import (LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA, REJECTED_SCHEMA,
                                   REJECTED_SUFFIX, RecordingWriter, message_schema, schema_name)
 
-STOP_GRACE = 0.5  # wall seconds to wait for stragglers after a `stop` command
+STOP_GRACE = 0.5  # wall seconds to wait for stragglers after the world's summary and a `stop`
+STOP_WAIT = 5.0  # wall seconds to wait after a `stop` when the world's summary never comes
 MAX_REJECTED_PAYLOAD = 4096  # bytes of a rejected payload kept in the file
 MAX_UNKNOWN_KEYS = 64  # keys outside the contract kept as channels; beyond that rejected
 MAX_REJECT_KEYS = 256  # distinct keys counted one by one in the rejected totals
@@ -75,6 +76,7 @@ class Recorder:
         self.skipped = 0
         self.world_summary: WorldSummary | None = None
         self.stop_requested_at: float | None = None  # monotonic time a `stop` command arrived
+        self.summary_at: float | None = None  # monotonic time the world's summary arrived
         self.rejected_topic = f"{keys.ns}/{REJECTED_SUFFIX}"
         self.liveliness_topic = f"{keys.ns}/{LIVELINESS_SUFFIX}"
         self._types: dict[str, type[Message] | None] = {}
@@ -131,6 +133,7 @@ class Recorder:
                         w.write(d.topic, log_ns, wall_ns, d.data, d.schema_name, d.schema)
                 if isinstance(msg, WorldSummary):
                     self.world_summary = msg
+                    self.summary_at = time.monotonic()
                 elif isinstance(msg, Control) and msg.command == "stop" and self.stop_requested_at is None:
                     self.stop_requested_at = time.monotonic()
                 return
@@ -179,6 +182,16 @@ class Recorder:
             self.writer.write(self.keys.events, self.ns_time(self.sim_time), time.time_ns(), data,
                               schema_name(Event), message_schema(Event))
             return data
+
+    def done(self, now: float) -> bool:
+        """After a `stop`: once the world's summary is in (it is the world's last message, so
+        every truth and camera frame before it is too) plus STOP_GRACE for the robots'
+        last states on their own links; without a summary, STOP_WAIT after the stop."""
+        if self.stop_requested_at is None:
+            return False
+        if self.summary_at is not None:
+            return now - max(self.summary_at, self.stop_requested_at) >= STOP_GRACE
+        return now - self.stop_requested_at >= STOP_WAIT
 
     def finish(self, source: str) -> dict:
         """Write what is missing (per channel) and the rejected totals into the file."""
@@ -361,7 +374,7 @@ def run(args: argparse.Namespace) -> int:
         if proc.node.ready_token is None:
             proc.node.ready([], stop=stop)
         while not stop:
-            if rec.stop_requested_at is not None and time.monotonic() - rec.stop_requested_at >= STOP_GRACE:
+            if rec.done(time.monotonic()):
                 break
             stop.wait(0.05)
     finally:

@@ -83,7 +83,7 @@ class PeakRss:
 
 
 def test_fuzz_on_every_key_changes_nothing(tmp_path):
-    sets = ("sim.duration=12", "sim.lockstep_timeout=2.0")
+    sets = ("sim.duration=12", "sim.lockstep_timeout=2.0", "sim.neighbour_timeout=1.0")
     clean = Run(tmp_path, "paper-platoon", *sets, seed=4, name="clean")
     clean_rss = PeakRss(clean)
     code, _, err = clean.wait(timeout=180)
@@ -144,7 +144,8 @@ def test_fuzz_on_every_key_changes_nothing(tmp_path):
 
 
 def test_sigstop_of_one_robot_fails_only_it_and_it_rejoins(tmp_path):
-    run = Run(tmp_path, "paper-platoon", "sim.duration=40", "sim.lockstep_timeout=1.5")
+    run = Run(tmp_path, "paper-platoon", "sim.duration=40", "sim.lockstep_timeout=1.5",
+              "sim.neighbour_timeout=0.7")
     pid = wait_for(lambda: run.child_pid("robot", 2), timeout=30)
     assert pid and run.wait_started()
     time.sleep(0.5)

@@ -57,10 +57,10 @@ class WorldProcess:
         self.stopped_by_control = threading.Event()
         self.failed: dict[int, str] = {}
         k = node.keys
-        self.pub_clock = node.publisher(k.clock)
-        self.pub_truth = node.publisher(k.truth)
-        self.pub_camera = node.publisher(k.camera)
-        self.pub_summary = node.publisher(k.summary)
+        self.pub_clock = node.publisher(k.clock, block=True)
+        self.pub_truth = node.publisher(k.truth, block=True)
+        self.pub_camera = node.publisher(k.camera, block=True)
+        self.pub_summary = node.publisher(k.summary, block=True)
         self.pub_sensors = [node.publisher(k.sensors(i)) for i in self.ids]
         node.subscribe(k.state("*"), State, self.on_state, limits=self.limits)
         node.subscribe(k.control, Control, self.on_control, limits=self.limits)
