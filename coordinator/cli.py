@@ -8,7 +8,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from protocol.bus import add_bus_args
+from coordinator.args import bounded
+from protocol.bus import BusOptionError, add_bus_args
 
 EPILOG = """\
 examples:
@@ -24,6 +25,13 @@ examples:
 from coordinator.errors import UserError  # noqa: E402  (re-exported: `from coordinator.cli import UserError`)
 
 
+class _Parser(argparse.ArgumentParser):
+    """Argument errors in one line naming the flag (exit 2), not the usage block."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _set_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario value, e.g. --set limiter.safety=0.8 (repeatable; "
@@ -35,10 +43,13 @@ def _set_args(p: argparse.ArgumentParser) -> None:
 PROCESS_ROLES = ("world", "robot")
 
 
+ROBOT_ID = bounded(int, 1, 10000, "a robot id")
+
+
 def _role_parser(role: str) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=f"platoon {role}")
+    parser = _Parser(prog=f"platoon {role}")
     if role == "robot":
-        parser.add_argument("--id", type=int, required=True, help="robot id, 1 (leader) to N")
+        parser.add_argument("--id", type=ROBOT_ID, required=True, help="robot id, 1 (leader) to N")
         parser.set_defaults(func=lambda a: __import__("robot_agent.process", fromlist=["run"]).run(a))
     else:
         parser.set_defaults(func=lambda a: __import__("world.process", fromlist=["run"]).run(a))
@@ -48,7 +59,7 @@ def _role_parser(role: str) -> argparse.ArgumentParser:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="platoon", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
         description="Distributed simulator of differential-drive robots with wheel slip, in a platoon.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -77,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=lambda a: __import__("world.process", fromlist=["run"]).run(a))
 
     p = sub.add_parser("robot", help="one robot's process (encoders, odometry, controller, limiter)")
-    p.add_argument("--id", type=int, required=True, help="robot id, 1 (leader) to N")
+    p.add_argument("--id", type=ROBOT_ID, required=True, help="robot id, 1 (leader) to N")
     add_bus_args(p)
     p.set_defaults(func=lambda a: __import__("robot_agent.process", fromlist=["run"]).run(a))
 
@@ -142,8 +153,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv[1:] if fast else argv)
     try:
         code = args.func(args)
-    except (UserError, ScenarioError, FileNotFoundError) as exc:
+    except (UserError, ScenarioError, BusOptionError, FileNotFoundError) as exc:
         print(f"platoon {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a path given that cannot be used (a file where a folder goes, ...)
+        if exc.filename is None:
+            raise
+        print(f"platoon {args.command}: error: cannot use `{exc.filename}`: {exc.strerror or exc}",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

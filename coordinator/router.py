@@ -9,10 +9,12 @@ import json
 
 import zenoh
 
-from protocol.bus import StopFlag
+from protocol.bus import StopFlag, check_endpoint
 
 
 def run(args) -> int:
+    for endpoint in args.listen or []:
+        check_endpoint(endpoint, "--listen")
     conf = zenoh.Config()
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("scouting/multicast/enabled", "false")

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import zenoh
 
+from coordinator.args import folder, out_file
 from protocol import codec, scenario as scenario_mod
 from protocol.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
 from protocol.limits import RunLimits
@@ -31,12 +32,12 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=None, help="random seed (surface texture, camera noise)")
     p.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
                    help="lockstep (default, deterministic) or realtime (paced by the wall clock)")
-    p.add_argument("--record", default=None, metavar="FILE",
+    p.add_argument("--record", default=None, metavar="FILE", type=out_file,
                    help="MCAP file to record to (default runs/<scenario>.mcap)")
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
     p.add_argument("--attach", action="store_true",
                    help="start no processes: wait for a world, robots and a recorder started elsewhere")
-    p.add_argument("--log-dir", default=None, help="folder for the children's logs (default: runs/logs/<scenario>)")
+    p.add_argument("--log-dir", default=None, type=folder, help="folder for the children's logs (default: runs/logs/<scenario>)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
 

@@ -52,6 +52,49 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
                    help=f"key-expression namespace (env {ENV_NAMESPACE}; default {DEFAULT_NAMESPACE})")
 
 
+class BusOptionError(ValueError):
+    """A zenoh option that cannot work (endpoint, namespace, mode, config file); the text names it."""
+
+
+#: zenoh link protocols; those in IP_PROTOCOLS take HOST:PORT
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+
+
+def check_endpoint(endpoint: str, flag: str = "--connect") -> None:
+    """Raise BusOptionError unless `endpoint` is PROTOCOL/ADDRESS (HOST:PORT for IP links)."""
+    example = "e.g. tcp/127.0.0.1:7447"
+    proto, sep, rest = endpoint.partition("/")
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    if not sep or not address:
+        raise BusOptionError(f"{flag} `{endpoint}` is not a zenoh endpoint (PROTOCOL/ADDRESS, {example})")
+    if proto not in ENDPOINT_PROTOCOLS:
+        raise BusOptionError(f"{flag} `{endpoint}`: unknown protocol `{proto}` "
+                             f"(one of {', '.join(ENDPOINT_PROTOCOLS)})")
+    if proto in IP_PROTOCOLS:
+        host, colon, port = address.rpartition(":")
+        if not colon or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise BusOptionError(f"{flag} `{endpoint}`: the address must be HOST:PORT with a port "
+                                 f"0-65535 ({example})")
+
+
+def check_namespace(namespace: str) -> None:
+    """Raise BusOptionError unless `namespace` is a plain zenoh key (chunks, no wildcards).
+
+    A wildcard (`*`, `**`, `$*`) would make every key of the run a pattern, so a process
+    would publish to and hear other runs; `?` and `#` are not allowed in zenoh keys at all.
+    """
+    ns = namespace.strip("/")
+    bad = sorted(set(ns) & set("*$?#"))
+    if not ns or bad or any(not chunk for chunk in ns.split("/")) or any(c.isspace() for c in ns):
+        why = (f"contains {' '.join(bad)}" if bad else "is empty" if not ns
+               else "has an empty level (`//`)" if any(not c for c in ns.split("/")) else "contains white space")
+        raise BusOptionError(f"--namespace `{namespace}` {why}: a namespace is one or more "
+                             "`/`-separated levels without wildcards, e.g. `platoon` or `lab/run1`")
+    if ns.startswith("@"):
+        raise BusOptionError(f"--namespace `{namespace}`: keys starting with `@` are zenoh's own")
+
+
 class BusOptions:
     """Resolved zenoh options (from CLI args and environment)."""
 
@@ -66,11 +109,34 @@ class BusOptions:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "BusOptions":
-        return cls(
+        """The options of a command line (and environment), validated: BusOptionError."""
+        opts = cls(
             connect=args.connect if args.connect else _split_env(ENV_CONNECT),
             listen=args.listen if args.listen else _split_env(ENV_LISTEN),
             config_file=args.zenoh_config, mode=args.zenoh_mode, scouting=args.scouting,
             namespace=args.namespace)
+        opts.validate()
+        return opts
+
+    def validate(self) -> None:
+        """Raise BusOptionError naming the first option zenoh could not use."""
+        if self.mode not in ("peer", "client"):
+            raise BusOptionError(f"--zenoh-mode `{self.mode}` must be peer or client (env {ENV_MODE})")
+        for flag, endpoints in (("--connect", self.connect), ("--listen", self.listen)):
+            for ep in endpoints:
+                check_endpoint(ep, flag)
+        if self.namespace is not None:  # None: replay's "the recording's own"
+            check_namespace(self.namespace)
+        if self.config_file:
+            path = self.config_file
+            if not os.path.isfile(path):
+                why = "is a directory" if os.path.isdir(path) else "does not exist"
+                raise BusOptionError(f"--zenoh-config `{path}` {why} (env {ENV_CONFIG})")
+            try:
+                zenoh.Config.from_file(path)
+            except Exception as exc:  # zenoh.ZError with the parser's message
+                text = " ".join(str(exc).split(" at /", 1)[0].split())
+                raise BusOptionError(f"--zenoh-config `{path}` is not a zenoh config: {text}") from None
 
     def child_args(self) -> list[str]:
         """Command-line flags that give a child process the same bus."""

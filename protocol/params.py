@@ -6,8 +6,11 @@ disagree on a number.
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import msgspec
+
+from protocol import ranges
 
 
 class RobotParams(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -29,11 +32,16 @@ class RobotParams(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     motor_stall_torque: float = 0.78  # stall torque behind the current limit [N m]
     motor_no_load_speed: float = 350.0 * 2.0 * math.pi / 60.0  # [rad/s]
 
+    #: physical ranges (protocol.ranges), from a toy robot to a cart; the motor's peak
+    #: torque stays within the 10 N m the world accepts in a command
+    RANGES: ClassVar[dict[str, str]] = {
+        "b": "(0, 5]", "e": "(0, 5]", "d": "(0, 5]", "h": "(0, 5]", "m_r": "(0, 10000]", "m_w": "(0, 1000]",
+        "I_r": "(0, 10000]", "I_wz": "(0, 1000]", "I_wy": "(0, 1000]", "r": "(0, 5]", "g": "(0, 100]",
+        "encoder_cpr": "[1, 10000000]", "motor_peak_torque": "(0, 10]", "motor_stall_torque": "(0, 10000]",
+        "motor_no_load_speed": "(0, 10000]"}
+
     def __post_init__(self) -> None:
-        for name in self.__struct_fields__:
-            value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0:
-                raise ValueError(f"robot parameter `{name}` must be a positive finite number, got {value!r}")
+        ranges.check(self, self.RANGES)
 
     @property
     def m_t(self) -> float:

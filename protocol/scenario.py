@@ -8,10 +8,11 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import msgspec
 
+from protocol import ranges
 from protocol.params import RobotParams
 
 
@@ -20,21 +21,25 @@ class ScenarioError(ValueError):
 
 
 class _Section(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    #: physical range of every numeric key, as interval text (protocol.ranges); the same
+    #: text is in docs/scenarios.md
+    RANGES: ClassVar[dict[str, str]] = {}
+
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:
             value = getattr(self, name)
             if type(value) is float and not math.isfinite(value):
                 raise ValueError(f"`{name}` must be a finite number")
+        ranges.check(self, self.RANGES)
         self.check()
 
     def check(self) -> None:
-        """Range checks of a section; raise ValueError naming the key."""
+        """Checks across keys of a section; raise ValueError naming the key."""
 
 
-def _positive(section: _Section, *names: str) -> None:
-    for name in names:
-        if getattr(section, name) <= 0:
-            raise ValueError(f"`{name}` must be > 0, got {getattr(section, name)}")
+MAX_TIME = "86400"  # s: one simulated (or wall) day bounds every time in a scenario
+MAX_SUBSTEPS = 10000  # physics substeps per control period
+NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-")
 
 
 class Sim(_Section):
@@ -49,12 +54,17 @@ class Sim(_Section):
     failed_robot: Literal["brake", "coast"] = "brake"  # what the world does with a failed robot's wheels
     startup_timeout: float = 30.0  # wall seconds to wait for every process to come up
 
+    RANGES = {"duration": f"(0, {MAX_TIME}]", "seed": "[0, 9.2e18]", "control_period": "[0.0001, 1]",
+              "physics_substep": "[0.000001, 1]", "lockstep_timeout": "(0, 3600]",
+              "neighbour_timeout": "(0, 3600]", "startup_timeout": "(0, 3600]"}
+
     def check(self) -> None:
-        _positive(self, "duration", "control_period", "physics_substep", "lockstep_timeout",
-                  "neighbour_timeout", "startup_timeout")
         ratio = self.control_period / self.physics_substep
-        if abs(ratio - round(ratio)) > 1e-6:
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError("`control_period` must be a whole multiple of `physics_substep`")
+        if round(ratio) > MAX_SUBSTEPS:
+            raise ValueError(f"`physics_substep` gives {round(ratio)} substeps per control period; "
+                             f"at most {MAX_SUBSTEPS}")
 
     @property
     def substeps(self) -> int:
@@ -73,11 +83,10 @@ class Robots(_Section):
     topology: Literal["ring", "chain"] = "ring"
     coordination_start: float = 3.0  # s; before it every robot tracks its own virtual reference
 
+    RANGES = {"count": "[1, 10000]", "spacing": "[0, 100]", "start": "[-1e6, 1e6]", "first": "[-1e6, 1e6]",
+              "coordination_start": f"[0, {MAX_TIME}]"}
+
     def check(self) -> None:
-        if not 1 <= self.count <= 10000:
-            raise ValueError(f"`count` must be between 1 and 10000, got {self.count}")
-        if self.spacing < 0:
-            raise ValueError("`spacing` must be >= 0")
         if self.start:
             if len(self.start) != self.count:
                 raise ValueError(f"`start` has {len(self.start)} poses but `count` is {self.count}")
@@ -103,6 +112,8 @@ class Profile(_Section):
     v: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.3, 0.3, 0.0, 0.0])
     omega: list[float] = []  # same length as t; empty = straight line
 
+    RANGES = {"t": f"[0, {MAX_TIME}]", "v": "[-10, 10]", "omega": "[-50, 50]"}
+
     def check(self) -> None:
         if len(self.t) < 2 or len(self.t) != len(self.v):
             raise ValueError("`t` and `v` must have the same length, at least 2")
@@ -126,12 +137,9 @@ class Control(_Section):
     open_loop_torque: float = 0.13  # open_loop mode: torque on both wheels [N m]
     open_loop_duration: float = 0.5  # open_loop mode: how long the torque is applied [s]
 
-    def check(self) -> None:
-        if self.velocity_window < 1:
-            raise ValueError("`velocity_window` must be >= 1")
-        for name in ("k_x", "k_y", "k_phi", "kp_v", "ki_v", "kp_w", "ki_w", "open_loop_duration"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"`{name}` must be >= 0")
+    RANGES = {**{gain: "[0, 10000]" for gain in ("k_x", "k_y", "k_phi", "kp_v", "ki_v", "kp_w", "ki_w")},
+              "velocity_window": "[1, 1000]", "open_loop_torque": "[-10, 10]",
+              "open_loop_duration": f"[0, {MAX_TIME}]"}
 
 
 class Limiter(_Section):
@@ -142,10 +150,7 @@ class Limiter(_Section):
     adaptive: bool = False  # use the online friction estimate instead of mu_nominal
     adaptive_above_nominal: bool = False  # let the estimate raise the limit above mu_nominal (default: only lower it)
 
-    def check(self) -> None:
-        _positive(self, "mu_nominal")
-        if not 0 < self.safety <= 2:
-            raise ValueError(f"`safety` must be in (0, 2], got {self.safety}")
+    RANGES = {"mu_nominal": "(0, 2]", "safety": "(0, 2]"}
 
 
 class Estimator(_Section):
@@ -154,6 +159,8 @@ class Estimator(_Section):
     gain: float = 0.2  # low-pass gain of each update
     camera_window: float = 0.2  # s of camera history used for the ground speed
     initial_mu: float = 0.0  # 0 = start from limiter.mu_nominal
+
+    RANGES = {"slip_threshold": "(0, 10]", "gain": "(0, 1]", "camera_window": "(0, 10]", "initial_mu": "[0, 2]"}
 
 
 class Motor(_Section):
@@ -168,10 +175,12 @@ class Patch(_Section, kw_only=True):
     mu_s: float
     mu_k: float = -1.0  # <0: same ratio to mu_s as the floor's
 
+    RANGES = {"x_min": "[-1e6, 1e6]", "x_max": "[-1e6, 1e6]", "y_min": "[-1e6, 1e6]", "y_max": "[-1e6, 1e6]",
+              "mu_s": "(0, 2]", "mu_k": "[-1, 2]"}
+
     def check(self) -> None:
         if self.x_max <= self.x_min or self.y_max <= self.y_min:
             raise ValueError("a patch needs x_min < x_max and y_min < y_max")
-        _positive(self, "mu_s")
 
 
 class Surface(_Section):
@@ -182,14 +191,12 @@ class Surface(_Section):
     wheel_grip_spread: float = 0.05  # each robot wheel's tyre grips up to this much better (seeded, >= 1x)
     patches: list[Patch] = []
 
+    RANGES = {"mu_s": "(0, 2]", "mu_k": "(0, 2]", "variation": "[0, 1)", "length_scale": "[0.001, 1000]",
+              "wheel_grip_spread": "[0, 1)"}
+
     def check(self) -> None:
-        _positive(self, "mu_s", "mu_k", "length_scale")
         if self.mu_k > self.mu_s:
             raise ValueError("`mu_k` must not exceed `mu_s`")
-        if not 0 <= self.variation < 1:
-            raise ValueError("`variation` must be in [0, 1)")
-        if not 0 <= self.wheel_grip_spread < 1:
-            raise ValueError("`wheel_grip_spread` must be in [0, 1)")
 
 
 class World(_Section):
@@ -203,10 +210,8 @@ class Camera(_Section):
     latency: float = 0.0  # s from capture to publication
     drop_rate: float = 0.0  # probability a frame is lost
 
-    def check(self) -> None:
-        _positive(self, "rate")
-        if not 0 <= self.drop_rate < 1:
-            raise ValueError("`drop_rate` must be in [0, 1)")
+    RANGES = {"rate": "(0, 1000]", "noise_xy": "[0, 1]", "noise_phi": "[0, 3.1416]", "latency": "[0, 10]",
+              "drop_rate": "[0, 1)"}
 
 
 class Fault(_Section, kw_only=True):
@@ -216,10 +221,14 @@ class Fault(_Section, kw_only=True):
     duration: float = 0.0  # for freeze_encoder / comm_loss / slow; 0 = until the end; stall: how long
     delay: float = 0.0  # slow: wall seconds of extra computing per step
 
+    RANGES = {"robot": "[1, 10000]", "t": f"[0, {MAX_TIME}]", "duration": f"[0, {MAX_TIME}]", "delay": "[0, 10]"}
+
 
 class Recorder(_Section):
     enabled: bool = True
     flush_interval: float = 1.0  # s of wall time between chunk flushes
+
+    RANGES = {"flush_interval": "[0.01, 3600]"}
 
 
 class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -240,6 +249,9 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     recorder: Recorder = msgspec.field(default_factory=Recorder)
 
     def __post_init__(self) -> None:
+        if not self.name or len(self.name) > 100 or not set(self.name) <= NAME_CHARS:
+            raise ValueError(f"`name` must be 1-100 letters, digits, `.`, `_` or `-` (it names the "
+                             f"recording file), got {self.name!r}")
         for i, fault in enumerate(self.faults):
             if not 1 <= fault.robot <= self.robots.count:
                 raise ValueError(f"faults[{i}].robot is {fault.robot}, but robots are 1..{self.robots.count}")
@@ -277,17 +289,25 @@ def _check_keys(data: dict, path: list[str]) -> None:
             _check_keys(value, path + [key])
 
 
+def _name_the_key(text: str) -> str:
+    """msgspec's "`duration` must be ... - at `$.sim`" as "`sim.duration` must be ..."."""
+    if " - at `$." not in text:
+        return text
+    msg, _, where = text.rpartition(" - at `$.")
+    where = where.rstrip("`")
+    for lead in ("`", "an element of `"):
+        if msg.startswith(lead):
+            return f"{lead}{where}.{msg[len(lead):]}"
+    return f"`{where}`: {msg}"
+
+
 def from_dict(data: dict, source: str = "scenario") -> Scenario:
     """Validate a plain dict into a Scenario, with errors that name the key."""
     _check_keys(data, [])
     try:
         return msgspec.convert(data, Scenario)
     except msgspec.ValidationError as exc:
-        text = str(exc)
-        if " - at `$." in text:
-            msg, _, where = text.rpartition(" - at `$.")
-            text = f"`{where.rstrip('`')}`: {msg}"
-        raise ScenarioError(f"{source}: {text}") from None
+        raise ScenarioError(f"{source}: {_name_the_key(str(exc))}") from None
 
 
 def parse_value(text: str) -> Any:
@@ -328,9 +348,15 @@ def load(path: str | Path, overrides: list[str] = (), seed: int | None = None) -
     """Read, override and validate a scenario file."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ScenarioError(f"scenario file not found: {path}") from None
+    except IsADirectoryError:
+        raise ScenarioError(f"scenario `{path}` is a directory, not a TOML file") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"scenario `{path}` is not a text (UTF-8 TOML) file") from None
+    except OSError as exc:
+        raise ScenarioError(f"cannot read the scenario `{path}`: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     data = apply_overrides(data, list(overrides))

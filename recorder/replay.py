@@ -18,6 +18,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from coordinator.args import bounded
 from protocol.bus import ENV_NAMESPACE, BusOptions, Node, StopFlag
 from recorder.reader import RecordingError, is_internal, iter_messages, summary
 
@@ -35,6 +36,9 @@ def parse_rate(text: str) -> float:
     return value
 
 
+_sim_time = bounded(float, 0, 1e9, "a simulation time [s]")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of `platoon replay`. `--namespace` is the zenoh option of protocol.bus.add_bus_args.
 
@@ -46,12 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--topics", action="append", default=None, metavar="GLOB",
                         help="only channels matching this fnmatch glob, on the full key expression or on the "
                              "part after the namespace (repeatable), e.g. 'robot/*/pose'")
-    parser.add_argument("--start", type=float, default=None, metavar="S", help="start at this simulation time [s]")
-    parser.add_argument("--end", type=float, default=None, metavar="S", help="stop after this simulation time [s]")
+    parser.add_argument("--start", type=_sim_time, default=None, metavar="S",
+                        help="start at this simulation time [s]")
+    parser.add_argument("--end", type=_sim_time, default=None, metavar="S", help="stop after this simulation time [s]")
     parser.add_argument("--loop", action="store_true", help="start over at the end, until interrupted")
     parser.add_argument("--include-internal", action="store_true",
                         help="also replay /foxglove/* (as foxglove/*), NS/_rejected and NS/_liveliness")
-    parser.add_argument("--wait", type=float, default=1.0, metavar="S",
+    parser.add_argument("--wait", type=bounded(float, 0, 3600, "seconds"), default=1.0, metavar="S",
                         help="seconds to wait for a subscriber to appear before starting (default 1)")
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary line")
     ns = parser._option_string_actions.get("--namespace")  # from add_bus_args

@@ -1,20 +1,83 @@
-"""The docs keep up with the code: every scenario key is documented."""
+"""The docs keep up with the code: every scenario key is documented, with its range."""
 from __future__ import annotations
 
-import msgspec
+import re
 
-from protocol.scenario import Scenario
+import msgspec
+import pytest
+
+from protocol import ranges
+from protocol.scenario import Fault, Patch, Scenario
 from tests.conftest import ROOT
+
+DOC = ROOT / "docs" / "scenarios.md"
+
+
+def _sections() -> list[tuple[str, type]]:
+    """(prefix, struct) of every table of keys: `sim.`, ..., and the list tables."""
+    out = [(f"{f.name}.", f.type) for f in msgspec.structs.fields(Scenario)
+           if isinstance(f.type, type) and issubclass(f.type, msgspec.Struct)]
+    return out + [("", Fault), ("", Patch)]
+
+
+def _rows(text: str, heading: str) -> dict[str, list[str]]:
+    """key -> cells of the table under `heading` (up to the next heading)."""
+    body = text.split(heading, 1)[1].split("\n### ", 1)[0]
+    rows = {}
+    for line in body.splitlines():
+        m = re.match(r"\| `([^`]+)` \|(.*)\|$", line)
+        if m:
+            rows[m.group(1)] = [c.strip() for c in m.group(2).split("|")]
+    return rows
 
 
 def test_every_scenario_key_is_in_docs_scenarios_md():
-    text = (ROOT / "docs" / "scenarios.md").read_text()
+    text = DOC.read_text()
     missing = []
     for f in msgspec.structs.fields(Scenario):
         t = f.type
         if isinstance(t, type) and issubclass(t, msgspec.Struct):
             missing += [f"{f.name}.{g.name}" for g in msgspec.structs.fields(t) if f"`{f.name}.{g.name}`" not in text]
     assert not missing, f"undocumented scenario keys: {missing}"
+
+
+@pytest.mark.parametrize("prefix, kind", _sections(), ids=lambda v: getattr(v, "__name__", v))
+def test_every_number_has_a_range_and_the_docs_print_it(prefix, kind):
+    undeclared = [n for n in ranges.numeric_fields(kind) if n not in getattr(kind, "RANGES", {})]
+    assert not undeclared, f"{kind.__name__}: numbers without a RANGES entry: {undeclared}"
+    for interval in getattr(kind, "RANGES", {}).values():
+        ranges.Range.parse(interval)  # well-formed
+    heading = {Fault: "### `[[faults]]`", Patch: "### `[[surface.patches]]`"}.get(kind, f"### [{prefix[:-1]}]")
+    rows = _rows(DOC.read_text(), heading)
+    wrong = {}
+    for name in kind.__struct_fields__:
+        want = ranges.allowed(kind, name)
+        cells = rows.get(prefix + name)
+        if cells is None or (want and cells[1] != want):
+            wrong[prefix + name] = (want, cells and cells[1])
+    assert not wrong, f"docs/scenarios.md range column differs from the code (want, doc): {wrong}"
+
+
+def test_a_value_just_outside_its_range_is_refused_naming_the_key():
+    from protocol.scenario import ScenarioError, apply_overrides, from_dict
+
+    import typing
+
+    checked = 0
+    for prefix, kind in _sections()[:-2]:
+        hints = typing.get_type_hints(kind)
+        for name, interval in getattr(kind, "RANGES", {}).items():
+            rng = ranges.Range.parse(interval)
+            value = rng.hi + max(1.0, abs(rng.hi) * 0.01)
+            if hints[name] is int:
+                value = int(value)
+            text = {"start": f"[[0, 0, {value}]]", "t": f"[0, {value}]", "v": f"[0, {value}]",
+                    "omega": f"[0, {value}]"}.get(name, repr(value))
+            with pytest.raises(ScenarioError, match=re.escape(f"`{prefix}{name}` must be in {interval}")
+                               if hints[name] in (int, float) else re.escape(f"`{prefix}{name}`")):
+                from_dict(apply_overrides({"robots": {"count": 1}}, [f"{prefix}{name}={text}"]))
+            checked += 1
+    assert checked > 50
 
 
 def test_readme_leads_with_the_two_commands():

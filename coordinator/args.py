@@ -1,0 +1,43 @@
+"""Argument types for the command line: a bad value is refused by argparse in one line
+naming the flag (exit 2), before any process or session is started."""
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+
+def bounded(kind: type, lo: float, hi: float, what: str = "a number"):
+    """An int or float in [lo, hi] (finite), e.g. `--wait`, `--id`."""
+
+    def convert(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"`{text}` is not {what}") from None
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise argparse.ArgumentTypeError(f"`{text}` must be {what} in [{lo:g}, {hi:g}]")
+        return value
+
+    convert.__name__ = kind.__name__  # argparse names the type in its messages
+    return convert
+
+
+def folder(text: str) -> str:
+    """A folder that exists or can be made: refused when a file is in the way."""
+    path = Path(text)
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise argparse.ArgumentTypeError(f"`{text}` cannot be a folder: `{p}` is a file")
+            break
+    return text
+
+
+def out_file(text: str) -> str:
+    """A file to write: refused when it is a folder or its folder is a file."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"`{text}` is a folder, not a file name")
+    folder(str(path.parent))
+    return text
