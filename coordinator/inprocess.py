@@ -3,6 +3,12 @@
 Same lockstep semantics as the distributed run (sensors of step k, the neighbour's pose
 of step k-1, camera frames published before the sensors), so it is the fast path for
 sweeps and tests of the cores; the distributed run is the product.
+
+Faults come from `protocol.faults` as in the distributed run: a robot that is killed,
+stalled or without a link is not stepped; the world fails it at the first step it does
+not answer (inactive, zero torque, as the world process does after its lockstep timeout)
+and its follower loses its pose. A stalled robot or one whose link comes back rejoins
+at the current step.
 """
 from __future__ import annotations
 
@@ -10,7 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol.messages import Sensors
+from protocol.faults import FaultSchedule
+from protocol.messages import CameraPoses, Sensors
 from protocol.scenario import Scenario
 from recorder.summary import RunSummary
 from robot_agent.core import RobotCore
@@ -44,6 +51,7 @@ class InProcessResult:
     trace: dict[str, np.ndarray]
     world: WorldCore
     robots: list[RobotCore]
+    events: list[tuple[int, str, int, str]] = field(default_factory=list)  # (step, kind, robot, why)
 
 
 def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
@@ -60,19 +68,29 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
     tr = Trace()
     dt = sc.sim.control_period
     steps = sc.sim.steps if steps is None else steps
+    faults = FaultSchedule.of(sc)
+    events: list[tuple[int, str, int, str]] = []
     active = np.ones(n, dtype=bool)
+    held: list[list[CameraPoses]] = [[] for _ in ids]  # frames not yet handed to each robot
     poses_prev: list = [None] * n
     camera_frame = -1
     tau = np.zeros((n, 2))
     for k in range(steps + 1):
         t = k * dt
+        silent = [faults.silent(rid, t) for rid in ids]
         summary.on_truth(truth_message(world, k, t, ids, active))
         for frame, t_capture, noisy in camera.poll(t, world.axle_pose()):
             camera_frame = frame
             msg = camera_message(frame, t, t_capture, ids, noisy)
             summary.on_camera(msg)
-            for r in robots:
-                r.on_camera(msg)
+            for i, r in enumerate(robots):
+                if silent[i] in (None, "stall"):  # a stalled robot finds them waiting when it resumes
+                    held[i].append(msg)
+        for i, r in enumerate(robots):
+            if silent[i] is None:
+                for msg in held[i]:
+                    r.on_camera(msg)
+                held[i].clear()
         if k == steps:
             break
         angles = world.wheel_angle
@@ -81,6 +99,21 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
         status_err = np.zeros((n, 3))
         mu = np.zeros(n)
         for i, r in enumerate(robots):
+            why = silent[i]
+            if why is not None:  # no command for step k: the world fails the robot
+                if active[i]:
+                    active[i] = False
+                    tau[i] = 0.0
+                    summary.on_event("robot_failed", r.robot_id)
+                    events.append((k, "robot_failed", r.robot_id, why))
+                poses_now.append(None)
+                status_err[i] = np.nan
+                mu[i] = np.nan
+                continue
+            if not active[i]:  # back after a stall or a link loss
+                active[i] = True
+                summary.on_event("robot_rejoined", r.robot_id)
+                events.append((k, "robot_rejoined", r.robot_id, ""))
             s = Sensors(step=k, t=t, wheel_angle_r=float(angles[i, 0]), wheel_angle_l=float(angles[i, 1]),
                         camera_frame=camera_frame)
             nb = None
@@ -100,7 +133,8 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
         if trace:
             tr.t.append(t)
             tr.truth_pose.append(truth_before)
-            tr.encoder_pose.append(np.array([[p.x, p.y, p.phi] for p in poses_now]))
+            tr.encoder_pose.append(np.array([[p.x, p.y, p.phi] if p is not None else [np.nan] * 3
+                                             for p in poses_now]))
             tr.tau_applied.append(np.asarray(world.wheels["torque"]).copy())
             tr.tau_cmd.append(tau.copy())
             tr.tau_limit.append(limits)
@@ -108,4 +142,4 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
             tr.slip_speed.append(np.asarray(world.wheels["slip_speed"]).copy())
             tr.mu_estimate.append(mu)
             tr.errors.append(status_err)
-    return InProcessResult(summary, tr.arrays(), world, robots)
+    return InProcessResult(summary, tr.arrays(), world, robots, events)

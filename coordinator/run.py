@@ -20,6 +20,7 @@ import zenoh
 from coordinator.args import folder, out_file
 from protocol import codec, scenario as scenario_mod
 from protocol.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
+from protocol.faults import NOT_YET_DISTRIBUTED, FaultSchedule
 from protocol.limits import RunLimits
 from protocol.messages import CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
 from recorder.summary import RunSummary, results_table
@@ -274,6 +275,11 @@ def run(args) -> int:
     if args.no_record:
         overrides.append("recorder.enabled=false")
     sc = load_scenario(args.scenario, overrides, args.seed)
+    not_distributed = FaultSchedule.of(sc).of_kind(*NOT_YET_DISTRIBUTED)
+    if not_distributed:  # TODO(issue 8, items 3 and 7): the shells' stall / link_loss, see protocol.faults
+        w = not_distributed[0]
+        raise UserError(f"faults of kind `{w.kind}` (robot {w.robot}, t={w.start:g} s) run in process only "
+                        "for now (`platoon sweep`); the distributed shells do not inject them yet")
     opts = BusOptions.from_args(args)
     if not args.attach and not opts.listen:
         opts.listen = [DEFAULT_ENDPOINT]
@@ -317,7 +323,7 @@ def run(args) -> int:
         coord.startup_s = process_age()
         coord.cpu_at_start = cpu_by_role(launcher)
         coord.ready_token = node.session.liveliness().declare_token(node.keys.ready("coordinator"))
-        kills = sorted((f.t, f.robot) for f in sc.faults if f.kind == "kill")
+        kills = [(w.start, w.robot) for w in FaultSchedule.of(sc).of_kind("kill")]
         children = {c.name: c for c in (launcher.children if launcher else [])}
         steps = sc.sim.steps
         with _progress(console, args.quiet) as progress:

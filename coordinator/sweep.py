@@ -43,16 +43,19 @@ def run(args) -> int:
             "max_spacing_rms": max((r["spacing_rms"] for r in robots if not math.isnan(r["spacing_rms"])),
                                    default=math.nan),
             "total_slip_time": sum(r["slip_time"] for r in robots),
+            "failed": [r["id"] for r in robots if r["failed"]],
         })
     if args.json:
         for row in rows:
             print(json.dumps(row))
         return 0
     table = Table(title=f"sweep of {args.scenario} ({len(rows)} runs, in-process)")
-    for col in ("values", "max |encoder - truth| [m]", "max spacing RMS [m]", "slip time, all robots [s]"):
+    for col in ("values", "max |encoder - truth| [m]", "max spacing RMS [m]", "slip time, all robots [s]",
+                "failed robots"):
         table.add_column(col)
     for row in rows:
         table.add_row(" ".join(row["set"]) or "(as is)", f"{row['max_encoder_error']:.4f}",
-                      f"{row['max_spacing_rms']:.4f}", f"{row['total_slip_time']:.2f}")
+                      f"{row['max_spacing_rms']:.4f}", f"{row['total_slip_time']:.2f}",
+                      ", ".join(map(str, row["failed"])) or "none")
     Console().print(table)
     return 0

@@ -215,7 +215,7 @@ class Camera(_Section):
 
 
 class Fault(_Section, kw_only=True):
-    kind: Literal["kill", "freeze_encoder", "comm_loss", "stall", "slow"]
+    kind: Literal["kill", "freeze_encoder", "comm_loss", "stall", "slow", "link_loss"]  # protocol.faults.KINDS
     robot: int
     t: float
     duration: float = 0.0  # for freeze_encoder / comm_loss / slow; 0 = until the end; stall: how long
@@ -255,6 +255,11 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         for i, fault in enumerate(self.faults):
             if not 1 <= fault.robot <= self.robots.count:
                 raise ValueError(f"faults[{i}].robot is {fault.robot}, but robots are 1..{self.robots.count}")
+            if fault.kind in ("stall", "link_loss") and fault.duration <= 0:
+                raise ValueError(f"faults[{i}]: a `{fault.kind}` needs a duration > 0 "
+                                 "(a robot that never answers again is a `kill`)")
+            if fault.kind == "slow" and fault.delay <= 0:
+                raise ValueError(f"faults[{i}]: a `slow` fault needs a delay > 0 (wall seconds per step)")
 
 
 # --------------------------------------------------------------------------- loading

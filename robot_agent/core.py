@@ -13,7 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from protocol.messages import CameraPoses, Cmd, Pose, Sensors, Status
-from protocol.scenario import Fault, Scenario
+from protocol.faults import FaultSchedule
+from protocol.scenario import Scenario
 from robot_agent.controller import InnerLoop, OuterLoop, split_torques, tracking_error
 from robot_agent.encoder import Encoder
 from robot_agent.estimator import FrictionEstimator
@@ -28,10 +29,6 @@ class StepOutput:
     pose: Pose
     status: Status
     reference: Reference  # what was tracked (diagnostics, not on the wire)
-
-
-def _active(fault: Fault, t: float) -> bool:
-    return fault.t <= t and (fault.duration <= 0 or t < fault.t + fault.duration)
 
 
 class RobotCore:
@@ -69,7 +66,7 @@ class RobotCore:
         self._source: str | None = None
         self.limiter = TorqueLimiter(p, sc.limiter)
         self.estimator = FrictionEstimator(sc, robot_id)
-        self.faults = [f for f in sc.faults if f.robot == robot_id and f.kind in ("freeze_encoder", "comm_loss")]
+        self.faults = FaultSchedule.of(sc).for_robot(robot_id)
         self._t_prev: float | None = None
         self.last: StepOutput | None = None
 
@@ -79,7 +76,7 @@ class RobotCore:
         return self.reference.neighbour_id
 
     def _fault(self, kind: str, t: float) -> bool:
-        return any(f.kind == kind and _active(f, t) for f in self.faults)
+        return self.faults.active(kind, self.robot_id, t)
 
     def needs_neighbour(self, step: int) -> bool:
         """Whether the neighbour's pose of step-1 is required at `step`."""

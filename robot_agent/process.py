@@ -17,6 +17,7 @@ import time
 
 from protocol import codec
 from protocol.bus import Node, StopFlag
+from protocol.faults import FaultSchedule
 from protocol.limits import RunLimits
 from protocol.messages import CameraPoses, CameraRobot, Control, Pose, Sensors, State
 from protocol.scenario import Scenario
@@ -44,7 +45,7 @@ class RobotProcess:
         self.waiting_since = 0.0
         self.last_sensors = time.monotonic()
         self.seq = 0
-        self.timing_faults = [f for f in scenario.faults if f.robot == rid and f.kind in ("stall", "slow")]
+        self.timing_faults = FaultSchedule.of(scenario).for_robot(rid).of_kind("stall", "slow")
         self.stalled: list = []
         self.neighbour_alive = self.nid is not None
         self.neighbour_lost_reported = False
@@ -137,13 +138,13 @@ class RobotProcess:
     def _play_faults(self, t: float) -> None:
         """`stall` (stop answering for a while, once) and `slow` (extra time every step):
         the process is stuck in its step, as a busy or stopped robot computer would be."""
-        for fault in self.timing_faults:
-            if fault.kind == "stall" and t >= fault.t and fault not in self.stalled:
+        for fault in self.timing_faults:  # protocol.faults windows
+            if fault.kind == "stall" and fault.started(t) and fault not in self.stalled:
                 self.stalled.append(fault)
                 self.node.event("warning", "fault_injected", f"fault: robot {self.rid} stalls for "
                                 f"{fault.duration:g} s at t={t:.2f} s", robot=self.rid)
                 self.stop.wait(fault.duration)
-            elif fault.kind == "slow" and t >= fault.t and (fault.duration <= 0 or t < fault.t + fault.duration):
+            elif fault.kind == "slow" and fault.holds(t):
                 time.sleep(fault.delay)
 
     def _report_neighbour(self, k: int, neighbour: Pose | None, failed: bool) -> None:
