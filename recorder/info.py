@@ -1,7 +1,10 @@
-"""`platoon info FILE`: what is in a recording.
+"""`platoon info FILE`: what is in a recording, and what of it is damaged or missing.
 
 Duration (simulation time), channels with message counts and schema names, the scenario's
-name and key settings, the rejected-message count, and whether the file is complete.
+name and key settings, the rejected-message count, and the file's integrity
+(`recorder.integrity`: a cut end, chunks that fail their CRC, steps missing per channel).
+`--recover OUT` writes a complete copy of what is intact. Exit status 0 for an intact
+file, 1 for a damaged one (cut or corrupt), 2 when it is not a recording at all.
 """
 from __future__ import annotations
 
@@ -13,7 +16,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from recorder import integrity as integrity_mod
 from recorder.completeness import contract_version, from_metadata
+from recorder.integrity import Integrity
 from recorder.reader import RecordingError, RecordingSummary, is_internal, read_scenario, summary
 
 #: Scenario settings worth a line in `info`, as (section, key).
@@ -41,13 +46,15 @@ def _fmt_time(ns: int | None) -> str:
     return "-" if ns is None else f"{ns / 1e9:.3f} s"
 
 
-def describe(s: RecordingSummary, scenario: dict | None) -> dict:
+def describe(s: RecordingSummary, scenario: dict | None, integ: Integrity | None = None) -> dict:
     """Everything `info` shows, as plain data (the `--json` output)."""
     report = from_metadata(s.metadata)
     return {
         "file": str(s.path), "size_bytes": s.size,
-        "complete": not s.truncated and (report is None or bool(report.get("complete"))),
+        "complete": (not s.truncated and (report is None or bool(report.get("complete")))
+                     and not (integ is not None and integ.damaged)),
         "contract_version": contract_version(s.metadata), "completeness": report,
+        "integrity": None if integ is None else integ.to_json(),
         "messages": s.message_count, "start_s": None if s.start_ns is None else s.start_ns / 1e9,
         "end_s": None if s.end_ns is None else s.end_ns / 1e9, "duration_s": s.duration,
         "namespace": s.namespace, "rejected": s.rejected_count,
@@ -60,28 +67,58 @@ def describe(s: RecordingSummary, scenario: dict | None) -> dict:
     }
 
 
-def print_info(s: RecordingSummary, scenario: dict | None, console: Console) -> None:
+def _state(s: RecordingSummary, integ: Integrity, report: dict | None) -> str:
+    if integ.corrupt or integ.problems:
+        return "[red]DAMAGED[/] (below)"
+    if integ.cut or s.truncated:
+        return "[yellow]cut short (recorder killed?): read up to the last flush[/]"
+    parts = ["complete" if report is None or report.get("complete") else "[yellow]incomplete[/]",
+             f"CRCs valid ({integ.chunks} chunks)"]
+    if integ.gaps:
+        parts.append(f"[yellow]steps missing on {len(integ.gaps)} channel(s)[/]")
+    return ", ".join(parts)
+
+
+def print_recorder_report(report: dict | None, console: Console) -> None:
+    """What the recorder counted at the end of the run (metadata `completeness`)."""
+    if report is None:
+        return
+    missing = report.get("missing") or {}
+    if missing:
+        console.print("[yellow]missing messages[/] (published but not recorded): "
+                      + escape(", ".join(f"{k} {n}" for k, n in sorted(missing.items()))))
+    if not report.get("run_complete"):
+        console.print("[yellow]the run did not finish[/]" if report.get("world_summary")
+                      else "[yellow]no end-of-run summary from the world (it died, or the run was cut)[/]")
+    if report.get("deadline_misses"):
+        console.print(f"[yellow]deadline misses[/] (real time could not keep up): {report['deadline_misses']}")
+
+
+def print_integrity(integ: Integrity, console: Console) -> None:
+    """The damage, one line each, and a table of the steps missing per channel."""
+    for line in integ.lines():
+        if not line.startswith("missing: "):
+            colour = "yellow" if line.startswith("cut") else "red"
+            console.print(f"[{colour}]{escape(line)}[/]")
+    if integ.gaps:
+        table = Table(title="steps missing (no message of that step in the file)")
+        table.add_column("topic", overflow="fold")
+        table.add_column("steps", justify="right")
+        table.add_column("missing", justify="right")
+        table.add_column("which", overflow="fold")
+        for g in integ.gaps:
+            table.add_row(escape(g.topic), f"{g.first}..{g.last}", str(g.count), escape(g.ranges()))
+        console.print(table)
+
+
+def print_info(s: RecordingSummary, scenario: dict | None, console: Console, integ: Integrity) -> None:
     report = from_metadata(s.metadata)
-    if s.truncated:
-        state = "[yellow]cut short (recorder killed?): read up to the last flush[/]"
-    elif report is not None and not report.get("complete"):
-        state = "[yellow]incomplete[/]"
-    else:
-        state = "complete"
-    console.print(f"[bold]{escape(str(s.path))}[/]  {s.size / 1e6:.2f} MB, {state}, "
+    console.print(f"[bold]{escape(str(s.path))}[/]  {s.size / 1e6:.2f} MB, {_state(s, integ, report)}, "
                   f"contract v{contract_version(s.metadata)}")
-    if report is not None:
-        missing = report.get("missing") or {}
-        if missing:
-            console.print("[yellow]missing messages[/] (published but not recorded): "
-                          + escape(", ".join(f"{k} {n}" for k, n in sorted(missing.items()))))
-        if not report.get("run_complete"):
-            console.print("[yellow]the run did not finish[/]" if report.get("world_summary")
-                          else "[yellow]no end-of-run summary from the world (it died, or the run was cut)[/]")
-        if report.get("deadline_misses"):
-            console.print(f"[yellow]deadline misses[/] (real time could not keep up): {report['deadline_misses']}")
+    print_recorder_report(report, console)
+    intact = "" if integ.messages == s.message_count else f" ([bold]{integ.messages} read back intact[/])"
     console.print(f"duration (sim): [bold]{s.duration:.3f} s[/]  ({_fmt_time(s.start_ns)} .. {_fmt_time(s.end_ns)}), "
-                  f"{s.message_count} messages, namespace {s.namespace or '?'}")
+                  f"{s.message_count} messages{intact}, namespace {s.namespace or '?'}")
     rec = s.metadata.get("recording", {})
     if rec.get("started_at"):
         console.print(f"recorded: {rec.get('started_at')} on {rec.get('host', '?')}")
@@ -104,18 +141,41 @@ def print_info(s: RecordingSummary, scenario: dict | None, console: Console) -> 
         rate = f"{c.count / s.duration:.1f}" if s.duration > 0 and c.count > 1 else "-"
         table.add_row(escape(c.topic), escape(c.schema_name or "-"), str(c.count), rate)
     console.print(table)
+    print_integrity(integ, console)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of `platoon info` (no zenoh options: it reads a file)."""
     parser.add_argument("file", metavar="FILE", help="MCAP recording")
     parser.add_argument("--json", action="store_true", help="print a JSON object instead of tables")
+    parser.add_argument("--recover", metavar="OUT", default=None,
+                        help="write OUT, a complete, indexed copy of everything intact in FILE "
+                             "(a cut or damaged file), and describe OUT")
+
+
+def _recover(src: str, dst: str) -> int:
+    try:
+        rec = integrity_mod.recover(src, dst)
+    except RecordingError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    dropped = f", dropped {rec.chunks_dropped} corrupt chunk(s)" if rec.chunks_dropped else ""
+    salvaged = (f", {rec.salvaged_from_cut_chunk} of them from the cut last chunk"
+                if rec.salvaged_from_cut_chunk else "")
+    print(f"recovered {rec.messages} message(s) from {src} into {dst}{salvaged}{dropped}", file=sys.stderr)
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "recover", None):
+        code = _recover(args.file, args.recover)
+        if code:
+            return code
+        args.file = args.recover
     try:
         s = summary(args.file)
         raw = read_scenario(args.file)
+        integ = integrity_mod.check(args.file)
     except RecordingError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -128,13 +188,13 @@ def run(args: argparse.Namespace) -> int:
         if not isinstance(scenario, dict):
             scenario = {"name": "(unreadable scenario metadata)"}
     if getattr(args, "json", False):
-        print(json.dumps(describe(s, scenario), indent=2))
+        print(json.dumps(describe(s, scenario, integ), indent=2))
     else:
         console = Console()
         if not console.is_terminal:
             console = Console(width=120)
-        print_info(s, scenario, console)
-    return 0
+        print_info(s, scenario, console, integ)
+    return 1 if integ.damaged else 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,6 +20,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from coordinator.args import bounded
 from protocol.bus import ENV_NAMESPACE, BusOptions, Node, StopFlag
+from recorder import integrity
 from recorder.reader import RecordingError, is_internal, iter_messages, summary
 
 
@@ -106,6 +107,9 @@ def run(args: argparse.Namespace) -> int:
     except RecordingError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    integ = integrity.check(args.file, steps=False)
+    if integ.damaged:  # the reader stops at the first damage: say so rather than replay less quietly
+        print(f"warning: {integ.summary_line()}; replaying what reads before it", file=sys.stderr)
     if args.start is not None and args.end is not None and args.end < args.start:
         print(f"error: --end ({args.end}) is before --start ({args.start})", file=sys.stderr)
         return 2

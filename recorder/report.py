@@ -21,7 +21,7 @@ from protocol import codec
 from protocol.keys import Keys
 from protocol.messages import CameraPoses, Event, Pose, State, Status, Truth
 from protocol.scenario import Scenario, ScenarioError, from_json
-from recorder import reader
+from recorder import integrity, reader
 from recorder.reader import RecordingError
 from recorder.summary import RunSummary, results_table
 
@@ -186,15 +186,44 @@ def _scenario(s: reader.RecordingSummary, notes: list[str]) -> tuple[Scenario, b
         return Scenario(), False
 
 
+def _check_integrity(p: Path) -> integrity.Integrity:
+    """The file's integrity; RecordingError for corrupt chunks, which a report would
+    otherwise leave out without a word."""
+    integ = integrity.check(p)
+    if integ.corrupt or integ.problems:
+        raise RecordingError(f"{p} is damaged: {integ.summary_line()}; `platoon info {p} --recover OUT` "
+                             "writes a copy without the damage, whose report names the steps missing")
+    return integ
+
+
+def _integrity_notes(integ: integrity.Integrity, sc: Scenario | None, notes: list[str]) -> None:
+    """Notes on a cut end and on steps missing per channel."""
+    if integ.cut:
+        upto = "-" if integ.end_ns is None else f"{integ.end_ns / 1e9:.2f} s"
+        of = f" of the scenario's {sc.sim.duration:g} s" if sc is not None else ""
+        notes.append(f"recording cut short ({integ.cut_reason}; the recorder was killed?): "
+                     f"the report covers t = 0 .. {upto}{of} only")
+    if integ.gaps:
+        shown = "; ".join(g.line() for g in integ.gaps[:3])
+        more = f"; and {len(integ.gaps) - 3} more channel(s) (`platoon info`)" if len(integ.gaps) > 3 else ""
+        notes.append(f"steps missing on {len(integ.gaps)} channel(s): {shown}{more}")
+
+
 def load_run(path: str | Path) -> RunData:
     """Read a recording once into a RunData; RecordingError for a file that is not a run."""
     p = Path(path)
     s = reader.summary(p)  # raises RecordingError for missing / non-MCAP files
+    integ = _check_integrity(p)
     notes: list[str] = []
-    ns = _namespace(s)
+    try:
+        ns = _namespace(s)
+    except RecordingError as exc:
+        if integ.salvaged:
+            raise RecordingError(f"{exc}; the file is cut and {integ.salvaged} message(s) of its last chunk "
+                                 f"read only after `platoon info {p} --recover OUT`") from None
+        raise
     sc, stored = _scenario(s, notes)
-    if s.truncated:
-        notes.append("recording cut short (the recorder was killed): read up to the cut")
+    _integrity_notes(integ, sc if stored else None, notes)
     keys = Keys(ns)
     truth_topic, camera_topic, events_topic = keys.truth, keys.camera, keys.events
     pose_glob, status_glob, state_glob = keys.pose("*"), keys.status("*"), keys.state("*")  # v1, v1, v2

@@ -159,5 +159,5 @@ def test_info_on_cut_file(tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
     r = run_module("recorder.info", str(cut))
-    assert r.returncode == 0, r.stderr
-    assert "cut short" in r.stdout and "platoon/sim/clock" in r.stdout
+    assert r.returncode == 1, r.stderr  # damaged (cut): described, exit 1
+    assert "cut short" in r.stdout and "platoon/sim/clock" in r.stdout and "--recover" in r.stdout
