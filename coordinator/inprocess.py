@@ -6,8 +6,8 @@ sweeps and tests of the cores; the distributed run is the product.
 
 Faults come from `protocol.faults` as in the distributed run: a robot that is killed,
 stalled or without a link is not stepped; the world fails it at the first step it does
-not answer (inactive, zero torque, as the world process does after its lockstep timeout)
-and its follower loses its pose. A stalled robot or one whose link comes back rejoins
+not answer (inactive; braked or coasting per `sim.failed_robot`, by the same function
+as the world process's) and its follower loses its pose. A stalled robot or one whose link comes back rejoins
 at the current step.
 """
 from __future__ import annotations
@@ -23,6 +23,7 @@ from recorder.summary import RunSummary
 from robot_agent.core import RobotCore
 from world.camera import Camera
 from world.dynamics import WorldCore
+from world.motor import failed_robot_torques
 from world.truth import camera_message, truth_message
 
 
@@ -103,7 +104,6 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
             if why is not None:  # no command for step k: the world fails the robot
                 if active[i]:
                     active[i] = False
-                    tau[i] = 0.0
                     summary.on_event("robot_failed", r.robot_id)
                     events.append((k, "robot_failed", r.robot_id, why))
                 poses_now.append(None)
@@ -129,7 +129,7 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
             mu[i] = out.status.mu_estimate
         poses_prev = poses_now
         truth_before = world.axle_pose().copy() if trace else None
-        world.step(tau.copy(), active)
+        world.step(*failed_robot_torques(tau, active, world.wheel_rate, sc.params, sc.sim.failed_robot))
         if trace:
             tr.t.append(t)
             tr.truth_pose.append(truth_before)

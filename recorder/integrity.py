@@ -10,7 +10,7 @@
 - other damage: a data-section or summary CRC that does not match, bytes that are not
   MCAP records;
 - **steps missing** on a channel: every wire message carries its control step, so a
-  channel of per-step messages (clock, truth, a robot's sensors, commands, poses,
+  channel of per-step messages (truth, a robot's sensors, state or v1 cmd, pose,
   status) that skips steps has lost messages, whatever the cause (the bus, a late robot
   in real time, a corrupt chunk).
 
@@ -52,6 +52,15 @@ class _Step(msgspec.Struct):
 
 
 _step_decoder = msgspec.json.Decoder(_Step)
+#: channels of one message per control step (contract v1 and v2). Not the clock: since
+#: v2 it is sent only every few steps (progress only; its losses are in the recorder's
+#: `completeness` metadata, counted against the world's end-of-run summary)
+STEPPED = ("/world/truth", "/sensors", "/state", "/cmd", "/pose", "/status")
+
+
+def _per_step(topic: str) -> bool:
+    return not is_internal(topic) and (topic.endswith("/world/truth")
+                                       or ("/robot/" in topic and topic.endswith(STEPPED)))
 
 
 # ---------------------------------------------------------------------------- results
@@ -354,7 +363,7 @@ def check(path: str | Path, steps: bool = True) -> Integrity:
             topic = topics.get(rec.channel_id)
             if not steps or topic is None or topic in unstepped:
                 continue
-            if is_internal(topic) or topic.endswith("/events") or topic.endswith("/sim/control"):
+            if not _per_step(topic):
                 unstepped.add(topic)
                 continue
             try:

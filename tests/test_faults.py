@@ -48,8 +48,8 @@ def test_windows_start_on_their_step_end_after_duration_and_kill_is_for_good():
     assert not FaultSchedule.of(from_dict({}))
 
 
-def test_a_killed_robot_stops_and_the_world_stops_driving_it_in_process():
-    sc = _sc([{"kind": "kill", "robot": 3, "t": 5.0}])
+def test_a_killed_robot_stops_commanding_and_coasts_without_a_brake_in_process():
+    sc = _sc([{"kind": "kill", "robot": 3, "t": 5.0}], 'sim.failed_robot="coast"')
     res = run_inprocess(sc)
     tr = res.trace
     assert res.events == [(500, "robot_failed", 3, "kill")]
@@ -63,6 +63,22 @@ def test_a_killed_robot_stops_and_the_world_stops_driving_it_in_process():
     assert x[-1] - x[500] == pytest.approx(v_kill * (len(x) - 1 - 500) * sc.sim.control_period, rel=0.02)
 
 
+def test_a_killed_robot_is_braked_to_a_stop_by_default_in_process():
+    sc = _sc([{"kind": "kill", "robot": 3, "t": 5.0}])
+    assert sc.sim.failed_robot == "brake"
+    tr = run_inprocess(sc).trace
+    x = tr["truth_pose"][:, 2, 0]
+    dt = sc.sim.control_period
+    v_kill = (x[500] - x[499]) / dt
+    assert v_kill > 0.1
+    # the shorted motor opposes the wheels' turning, never drives them
+    applied = tr["tau_applied"][500:, 2]
+    assert np.all(applied <= 1e-12) and applied.min() < 0
+    # at rest within a second, having rolled less than a second at its speed
+    assert abs(x[650] - x[640]) / (10 * dt) < 0.005
+    assert 0 < x[-1] - x[500] < v_kill * 1.0
+
+
 @pytest.mark.parametrize("kind", ["stall", "link_loss"])
 def test_a_stalled_or_cut_off_robot_is_failed_alone_and_rejoins(kind):
     sc = _sc([{"kind": kind, "robot": 2, "t": 4.0, "duration": 1.0}])
@@ -70,8 +86,8 @@ def test_a_stalled_or_cut_off_robot_is_failed_alone_and_rejoins(kind):
     assert res.events == [(400, "robot_failed", 2, kind), (500, "robot_rejoined", 2, "")]
     assert res.summary.events == {"robot_failed": 1, "robot_rejoined": 1}
     tr = res.trace
-    assert np.all(tr["tau_applied"][400:500, 1] == 0.0)
-    assert np.abs(tr["tau_cmd"][500:, 1]).max() > 0  # commanding again
+    assert np.all(tr["tau_applied"][400:500, 1] <= 1e-12)  # braked while it is silent
+    assert tr["tau_applied"][500:, 1].max() > 0  # driven again
     rows = {r["id"]: r for r in res.summary.rows()}
     assert [rid for rid, r in rows.items() if r["failed"]] == [2]
     # after it rejoins the platoon closes up again: spacing errors back under 5 cm at the end
@@ -129,8 +145,10 @@ def test_a_kill_fails_the_same_robot_in_process_and_distributed(tmp_path):
     # the same cores in the same lockstep order give the same numbers
     for rid in (1, 2):
         assert math.dist(final[rid], local_final[rid - 1, :2]) < 1e-9, (rid, final[rid], local_final[rid - 1])
-    # robot 3 coasts from a few steps apart: close, not equal
-    assert math.dist(final[3], local_final[2, :2]) < 0.1, (final[3], local_final[2])
+    # robot 3 is braked from a few steps apart: close, not equal; the lag at its speed
+    # (at most 0.5 m/s here) bounds the difference
+    lag_s = (first_inactive - 100) * sc.sim.control_period
+    assert math.dist(final[3], local_final[2, :2]) < 0.5 * lag_s + 0.02, (final[3], local_final[2], lag_s)
     # a truth message shows the state before its step is integrated, so the world failed the
     # robot while waiting in step first_inactive - 1 (or, if the token went during an
     # integration, in step first_inactive): killed at that step in process, it ends where it did

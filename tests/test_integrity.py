@@ -109,7 +109,7 @@ def test_a_file_cut_mid_way_is_called_cut_and_recovers_to_a_valid_file(recording
 
 def test_messages_missing_on_one_channel_name_the_channel_and_steps(recording, tmp_path):
     path, _, ns = recording
-    topic = f"{ns}/robot/2/cmd"
+    topic = f"{ns}/robot/2/state"  # contract v2: one state per robot per step
     holed = tmp_path / "holed.mcap"
     with open(path, "rb") as src, open(holed, "wb") as dst:
         reader = make_reader(src)

@@ -47,3 +47,23 @@ class Motor:
         if self.model == "ideal":
             return np.asarray(tau_cmd, dtype=float)
         return envelope_torque(tau_cmd, wheel_rate, self.peak, self.stall, self.no_load_speed)
+
+
+def failed_robot_torques(tau: np.ndarray, active: np.ndarray, wheel_rate: np.ndarray, params: RobotParams,
+                         mode: str) -> tuple[np.ndarray, np.ndarray]:
+    """Torques and the driven mask for a step where robots with ``active`` False have failed
+    (``scenario.sim.failed_robot``): ``"coast"`` gives them zero torque (undriven), ``"brake"``
+    a motor driver shorting its windings, torque -(stall torque / no-load speed) * wheel
+    rate behind the current limit, so the robot rolls to a stop. One function for the
+    world process and the in-process loop, so both treat a failed robot alike."""
+    tau = np.array(tau, dtype=float)
+    active = np.asarray(active, dtype=bool)
+    if active.all():
+        return tau, active
+    if mode == "coast":
+        tau[~active] = 0.0
+        return tau, active
+    damping = params.motor_stall_torque / params.motor_no_load_speed
+    brake = np.clip(-damping * np.asarray(wheel_rate), -params.motor_peak_torque, params.motor_peak_torque)
+    tau[~active] = brake[~active]
+    return tau, np.ones(len(active), dtype=bool)

@@ -21,6 +21,7 @@ from protocol.messages import CameraFix, Clock, Control, Sensors, State, WorldSu
 from protocol.scenario import Scenario
 from protocol.shell import run_process
 from world.camera import Camera
+from world.motor import failed_robot_torques
 from world.dynamics import WorldCore
 from world.truth import camera_message, truth_message
 
@@ -168,18 +169,7 @@ class WorldProcess:
         with self.cond:
             tau = self.tau.copy()
             active = self.active.copy()
-        if active.all():
-            return tau, active
-        if self.sc.sim.failed_robot == "coast":
-            tau[~active] = 0.0
-            return tau, active
-        # a motor driver that shorts the windings: torque -(stall / no-load speed) * rate,
-        # behind the current limit
-        p = self.params
-        damping = p.motor_stall_torque / p.motor_no_load_speed
-        brake = np.clip(-damping * np.asarray(self.core.wheel_rate), -p.motor_peak_torque, p.motor_peak_torque)
-        tau[~active] = brake[~active]
-        return tau, np.ones(self.n, dtype=bool)
+        return failed_robot_torques(tau, active, self.core.wheel_rate, self.params, self.sc.sim.failed_robot)
 
     # ------------------------------------------------------------------ loops
     def wait_start(self) -> bool:
