@@ -381,21 +381,13 @@ def _summary_from_file(coord, record_path: Path, console):
 
 def _completeness(record_path: Path) -> dict | None:
     """What the recorder found missing (metadata `completeness`), or None without it."""
+    from recorder.completeness import from_metadata
     from recorder.reader import RecordingError, read_metadata
 
     try:
-        md = read_metadata(record_path).get("completeness")
+        return from_metadata(read_metadata(record_path))
     except RecordingError:
         return None
-    if not md:
-        return None
-    out = {}
-    for k, v in md.items():
-        try:
-            out[k] = json.loads(v)
-        except ValueError:
-            out[k] = v
-    return out
 
 
 def _finish(args, sc, coord, launcher, record, record_path, interrupted, console) -> int:
