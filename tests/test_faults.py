@@ -98,6 +98,12 @@ def test_a_stalled_or_cut_off_robot_is_failed_alone_and_rejoins(kind):
     assert np.abs(end[0, 0] - clean.trace["truth_pose"][-1][0, 0]) < 0.3
 
 
+def test_slow_only_costs_wall_time_so_in_process_it_changes_nothing():
+    slow = run_inprocess(_sc([{"kind": "slow", "robot": 2, "t": 1.0, "delay": 0.05}]), trace=False)
+    clean = run_inprocess(_sc([]), trace=False)
+    assert slow.events == [] and np.array_equal(slow.world.axle_pose(), clean.world.axle_pose())
+
+
 def test_a_stalled_robot_finds_the_camera_frames_waiting_a_cut_off_one_does_not():
     def frames_of_the_window(kind: str) -> int:
         sc = _sc([{"kind": kind, "robot": 2, "t": 4.0, "duration": 1.0}])
