@@ -17,8 +17,10 @@ from pathlib import Path
 
 import zenoh
 
+from coordinator.args import folder, out_file
 from protocol import codec, scenario as scenario_mod
 from protocol.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
+from protocol.faults import NOT_YET_DISTRIBUTED, FaultSchedule
 from protocol.limits import RunLimits
 from protocol.messages import CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
 from recorder.summary import RunSummary, results_table
@@ -31,12 +33,12 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=None, help="random seed (surface texture, camera noise)")
     p.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
                    help="lockstep (default, deterministic) or realtime (paced by the wall clock)")
-    p.add_argument("--record", default=None, metavar="FILE",
+    p.add_argument("--record", default=None, metavar="FILE", type=out_file,
                    help="MCAP file to record to (default runs/<scenario>.mcap)")
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
     p.add_argument("--attach", action="store_true",
                    help="start no processes: wait for a world, robots and a recorder started elsewhere")
-    p.add_argument("--log-dir", default=None, help="folder for the children's logs (default: runs/logs/<scenario>)")
+    p.add_argument("--log-dir", default=None, type=folder, help="folder for the children's logs (default: runs/logs/<scenario>)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
 
@@ -273,6 +275,11 @@ def run(args) -> int:
     if args.no_record:
         overrides.append("recorder.enabled=false")
     sc = load_scenario(args.scenario, overrides, args.seed)
+    not_distributed = FaultSchedule.of(sc).of_kind(*NOT_YET_DISTRIBUTED)
+    if not_distributed:  # TODO(issue 8, items 3 and 7): the shells' stall / link_loss, see protocol.faults
+        w = not_distributed[0]
+        raise UserError(f"faults of kind `{w.kind}` (robot {w.robot}, t={w.start:g} s) run in process only "
+                        "for now (`platoon sweep`); the distributed shells do not inject them yet")
     opts = BusOptions.from_args(args)
     if not args.attach and not opts.listen:
         opts.listen = [DEFAULT_ENDPOINT]
@@ -316,7 +323,7 @@ def run(args) -> int:
         coord.startup_s = process_age()
         coord.cpu_at_start = cpu_by_role(launcher)
         coord.ready_token = node.session.liveliness().declare_token(node.keys.ready("coordinator"))
-        kills = sorted((f.t, f.robot) for f in sc.faults if f.kind == "kill")
+        kills = [(w.start, w.robot) for w in FaultSchedule.of(sc).of_kind("kill")]
         children = {c.name: c for c in (launcher.children if launcher else [])}
         steps = sc.sim.steps
         with _progress(console, args.quiet) as progress:
@@ -374,21 +381,13 @@ def _summary_from_file(coord, record_path: Path, console):
 
 def _completeness(record_path: Path) -> dict | None:
     """What the recorder found missing (metadata `completeness`), or None without it."""
+    from recorder.completeness import from_metadata
     from recorder.reader import RecordingError, read_metadata
 
     try:
-        md = read_metadata(record_path).get("completeness")
+        return from_metadata(read_metadata(record_path))
     except RecordingError:
         return None
-    if not md:
-        return None
-    out = {}
-    for k, v in md.items():
-        try:
-            out[k] = json.loads(v)
-        except ValueError:
-            out[k] = v
-    return out
 
 
 def _finish(args, sc, coord, launcher, record, record_path, interrupted, console) -> int:
