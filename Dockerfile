@@ -1,7 +1,7 @@
 # One image for every platoon-sim process (coordinator, world, recorder, robots).
 FROM python:3.11-slim
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE ./
 COPY protocol protocol
 COPY world world
 COPY robot_agent robot_agent

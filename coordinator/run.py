@@ -32,11 +32,12 @@ def add_arguments(p) -> None:
     p.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
                    help="lockstep (default, deterministic) or realtime (paced by the wall clock)")
     p.add_argument("--record", default=None, metavar="FILE",
-                   help="MCAP file to record to (default runs/<scenario>.mcap)")
+                   help="MCAP file to record to (default runs/<scenario>.mcap under the current directory)")
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
     p.add_argument("--attach", action="store_true",
                    help="start no processes: wait for a world, robots and a recorder started elsewhere")
-    p.add_argument("--log-dir", default=None, help="folder for the children's logs (default: runs/logs/<scenario>)")
+    p.add_argument("--log-dir", default=None,
+                   help="folder for the children's logs (default: runs/logs/<scenario> under the current directory)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
 
@@ -303,6 +304,9 @@ def run(args) -> int:
                       f"{sc.sim.mode}, seed {sc.sim.seed}, limiter "
                       f"{'on' if sc.limiter.enabled else 'off'}; namespace {opts.namespace}, "
                       f"bus {', '.join(opts.listen or opts.connect)}")
+        if launcher is not None:  # relative defaults land under the current directory: say where
+            console.print(f"{'recording ' + str(record_path.resolve()) + ', ' if record else ''}"
+                          f"logs {launcher.log_dir.resolve()}/", highlight=False)
         try:
             _wait_for_processes(coord, launcher, expected, stop, sc.sim.startup_timeout, console)
         except RuntimeError as exc:
@@ -436,7 +440,8 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
             out.print("[yellow]recording is missing messages[/]: "
                       + ", ".join(f"{k} {n}" for k, n in sorted(missing.items())))
         if record:
-            out.print("recording: made by the attached recorder" if args.attach else f"recording: {record_path}")
+            out.print("recording: made by the attached recorder" if args.attach else f"recording: {record_path.resolve()}",
+                      highlight=False)
     if coord.crashed_services:
         console.print(f"[red]failed components[/]: {', '.join(coord.crashed_services)}")
         return 1

@@ -2,15 +2,17 @@
 from __future__ import annotations
 
 import tomllib
+from importlib import resources
 from pathlib import Path
 
 from protocol.scenario import Scenario, ScenarioError, load
 
-BUNDLED = Path(__file__).resolve().parent.parent / "scenarios"
-
 
 def bundled() -> dict[str, Path]:
-    return {p.stem: p for p in sorted(BUNDLED.glob("*.toml"))}
+    """name -> file of every scenario in the `scenarios` package (package data, so this
+    works from any directory after a plain `pip install`, not only in a checkout)."""
+    files = [f for f in resources.files("scenarios").iterdir() if f.name.endswith(".toml")]
+    return {f.name.removesuffix(".toml"): Path(str(f)) for f in sorted(files, key=lambda f: f.name)}
 
 
 def resolve(name_or_path: str) -> Path:
