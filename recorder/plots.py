@@ -5,7 +5,7 @@
 - `fig5a_position.png`   encoder x against camera x (truth dashed) per robot, and the
                          distance between encoder and camera position over time (Fig. 5(a))
 - `fig5b_x_positions.png` x of every robot over time: encoder line, camera markers (Fig. 5(b))
-- `fig5c_y_positions.png` y likewise (Fig. 5(c))
+- `fig5c_y_positions.png` y likewise (Fig. 5(c)); a panel per robot when their lines overlap
 - `xy_paths.png`          the paths in the plane: encoder, camera, truth
 - `spacing_errors.png`    each follower's spacing error, coordination start marked
 - `torques.png`           applied wheel torques per robot against +-tau_limit, slip shaded
@@ -58,11 +58,14 @@ def _marks(n: int, per_line: int = 60) -> int:
     return max(1, n // per_line)
 
 
-def _style_legend(ax, data: "RunData", styles: list[str], extra: list | None = None, **kw) -> None:
-    """One legend entry per robot colour plus one per line style (encoder / camera / truth)."""
+def _style_legend(ax, data: "RunData", styles: list[str], extra: list | None = None, markers: bool = False,
+                  **kw) -> None:
+    """One legend entry per robot colour (with its marker shape when `markers`) plus one per
+    line style (encoder / camera / truth)."""
     from matplotlib.lines import Line2D
 
-    handles = [Line2D([], [], color=_colour(i), linewidth=2.5, label=f"robot {rid}")
+    handles = [Line2D([], [], color=_colour(i), linewidth=2.5, label=f"robot {rid}",
+                      marker=_robot_marker(i) if markers else None, markersize=5)
                for i, rid in enumerate(data.robots)][:12]
     looks = {"encoder": dict(color="0.2", linewidth=1.6),
              "camera": dict(color="0.2", linestyle="none", marker="o", markersize=4, markerfacecolor="none"),
@@ -72,6 +75,45 @@ def _style_legend(ax, data: "RunData", styles: list[str], extra: list | None = N
     if len(data.robots) > 4:  # many entries: beside the axes, not over the lines
         kw.update(loc="upper left", bbox_to_anchor=(1.01, 1.0), ncol=1)
     ax.legend(handles=handles, fontsize=8, ncol=kw.pop("ncol", 2), **kw)
+
+
+def _plain_axis(ax, min_span: float) -> None:
+    """Tick labels as plain numbers, never an offset or a power (`1e-12` over a mm axis reads
+    as a real value), and at least `min_span` of range, so numerical noise (1e-12 mm) reads
+    as flat zero instead of being blown up to fill the axes. Call after plotting."""
+    from matplotlib.ticker import ScalarFormatter
+
+    fmt = ScalarFormatter(useOffset=False)
+    fmt.set_scientific(False)
+    ax.yaxis.set_major_formatter(fmt)
+    lo, hi = ax.get_ylim()
+    if hi - lo < min_span:
+        mid = 0.5 * (lo + hi)
+        ax.set_ylim(mid - 0.5 * min_span, mid + 0.5 * min_span)
+
+
+def _robot_marker(i: int) -> str:
+    """A marker shape per robot (not the camera's circle), to tell overlapping lines apart."""
+    return ["s", "^", "D", "v", "P", "X", "*", "<", ">", "h"][i % 10]
+
+
+def overlapping(curves: list[tuple[np.ndarray, np.ndarray]], span: float, tol: float = 0.02,
+                share: float = 0.5) -> bool:
+    """True when some two of the (t, value) curves lie within `tol` x `span` of each other for
+    more than `share` of their common time: drawn in one panel, one would hide the other."""
+    for a in range(len(curves)):
+        for b in range(a + 1, len(curves)):
+            (ta, va), (tb, vb) = curves[a], curves[b]
+            if len(ta) < 2 or len(tb) < 2:
+                continue
+            lo, hi = max(ta[0], tb[0]), min(ta[-1], tb[-1])
+            if hi <= lo:
+                continue
+            grid = np.linspace(lo, hi, 400)
+            close = np.abs(np.interp(grid, ta, va) - np.interp(grid, tb, vb)) <= tol * span
+            if close.mean() > share:
+                return True
+    return False
 
 
 def _y_scale(data: "RunData", coord: str) -> tuple[float, str]:
@@ -153,6 +195,7 @@ def fig5a_position(data: "RunData", out: Path) -> Path:
         if len(err):
             ax.plot(tc, 1000 * err, color=_colour(i), linewidth=1.4, label=f"robot {rid}")
     ax.set_ylabel("|encoder - camera| [mm]")
+    _plain_axis(ax, 1.0)
     ax.set_xlabel("time [s]")
     ax.set_title("distance between encoder odometry and camera position", fontsize=10, loc="left")
     ax.grid(alpha=0.3)
@@ -162,30 +205,60 @@ def fig5a_position(data: "RunData", out: Path) -> Path:
     return _save(fig, out, "fig5a_position.png")
 
 
-def _positions(data: "RunData", out: Path, coord: str, name: str, label: str) -> Path:
-    fig = _figure(8.5, 4.8)
-    ax = fig.subplots()
+def positions_figure(data: "RunData", coord: str, label: str):
+    """Fig. 5(b)/(c): one coordinate of every robot over time, encoder line, camera circles,
+    truth dashed. When two robots' lines would lie on top of each other (the y of a straight
+    platoon: all zero), each robot gets its own panel (shared axes); with more than 4 robots
+    they stay in one panel and each robot's line carries its own marker shape instead."""
     k, unit = _y_scale(data, coord)
+    min_span = 1.0 if unit == "mm" else 0.001  # 1 mm either way
+    series = []
     for i, (rid, s) in enumerate(data.robots.items()):
+        enc, cam, tru = (s.enc_x, s.cam_x, s.x) if coord == "x" else (s.enc_y, s.cam_y, s.y)
+        series.append((i, rid, s, k * enc, k * cam, k * tru))
+    values = [v for *_, e, c, t in series for v in (e, c, t) if len(v)]
+    span = max(float(np.ptp(np.concatenate(values))) if values else 0.0, min_span)
+    overlap = len(series) > 1 and overlapping([(s.enc_t, e) for _, _, s, e, _, _ in series], span)
+    panels = overlap and len(series) <= 4
+    fig = _figure(8.5, 1.8 * len(series) + 1.2 if panels else 4.8)
+    axes = list(fig.subplots(len(series), 1, sharex=True, sharey=True, squeeze=False)[:, 0]) if panels \
+        else [fig.subplots()] * len(series)
+    for ax, (i, rid, s, enc, cam, tru) in zip(axes, series):
         c = _colour(i)
-        enc = s.enc_x if coord == "x" else s.enc_y
-        cam = s.cam_x if coord == "x" else s.cam_y
-        tru = s.x if coord == "x" else s.y
         d = _dec(len(s.enc_t))
-        ax.plot(s.enc_t[d], k * enc[d], color=c, linewidth=1.6)
+        marks = dict(marker=_robot_marker(i), markersize=5, markevery=(i * 7, 7 * len(series))) \
+            if overlap and not panels else {}
+        ax.plot(s.enc_t[d], enc[d], color=c, linewidth=1.6, **marks)
         if len(s.cam_t):
-            ax.plot(s.cam_t, k * cam, linestyle="none", marker="o", markersize=3.5, markerfacecolor="none",
+            ax.plot(s.cam_t, cam, linestyle="none", marker="o", markersize=3.5, markerfacecolor="none",
                     color=c, markevery=_marks(len(s.cam_t), 40))
         d = _dec(len(s.t))
-        ax.plot(s.t[d], k * tru[d], color=c, linestyle="--", linewidth=0.8, alpha=0.7)
-    _coordination(ax, data)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel(f"{coord} [{unit}]")
-    ax.grid(alpha=0.3)
-    extra = [h for h in ax.get_lines() if not h.get_label().startswith("_")]
-    _style_legend(ax, data, ["encoder", "camera", "truth"], extra, loc="best")
-    ax.set_title(f"{label}: {coord} positions of the robots - {_subtitle(data)}", fontsize=10)
-    return _save(fig, out, name)
+        ax.plot(s.t[d], tru[d], color=c, linestyle="--", linewidth=0.8, alpha=0.7)
+        if panels:
+            ax.set_title(f"robot {rid}", fontsize=10, loc="left")
+    for ax in dict.fromkeys(axes):  # each distinct axes once
+        _coordination(ax, data, label=ax is axes[0])
+        ax.set_ylabel(f"{coord} [{unit}]")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    _plain_axis(axes[0], min_span)  # shared y: once is enough
+    extra = [h for h in axes[0].get_lines() if not h.get_label().startswith("_")]
+    _style_legend(axes[0], data, ["encoder", "camera", "truth"], extra, loc="best",
+                  markers=overlap and not panels)
+    title = f"{label}: {coord} positions of the robots - {_subtitle(data)}"
+    if panels:  # the legend under the panels, where it hides no point
+        legend = axes[0].get_legend()
+        handles, labels = legend.legend_handles, [t.get_text() for t in legend.get_texts()]
+        legend.remove()
+        fig.legend(handles, labels, fontsize=8, ncol=len(handles), loc="outside lower center")
+        fig.suptitle(title + "\n(one panel per robot: their lines overlap)", fontsize=10)
+    else:
+        axes[0].set_title(title, fontsize=10)
+    return fig
+
+
+def _positions(data: "RunData", out: Path, coord: str, name: str, label: str) -> Path:
+    return _save(positions_figure(data, coord, label), out, name)
 
 
 def xy_paths(data: "RunData", out: Path) -> Path:
@@ -202,6 +275,7 @@ def xy_paths(data: "RunData", out: Path) -> Path:
                     color=c, markevery=_marks(len(s.cam_t), 40))
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
+    _plain_axis(ax, 0.001)
     ax.grid(alpha=0.3)
     _style_legend(ax, data, ["encoder", "camera", "truth"], loc="best")
     ax.set_title(f"paths in the plane (axes not to scale) - {_subtitle(data)}", fontsize=10)
@@ -228,6 +302,7 @@ def spacing_errors(data: "RunData", out: Path) -> Path | None:
     _coordination(ax, data)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("spacing error [mm]")
+    _plain_axis(ax, 1.0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     ax.set_title(f"spacing error = gap along predecessor's heading - {data.summary.spacing:g} m - "

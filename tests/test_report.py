@@ -1,6 +1,7 @@
 """`platoon report` and `platoon compare` on small synthetic recordings with known values."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from pathlib import Path
@@ -185,6 +186,70 @@ def test_mu_plot_only_when_the_estimate_moves(tmp_path):
     data.robots[2].mu_estimate[:] = data.scenario.limiter.mu_nominal
     assert not plots.mu_moved(data)
     assert "mu_estimate.png" not in [p.name for p in plots.write_plots(data, tmp_path / "o")]
+
+
+def _tick_texts(fig) -> list[str]:
+    fig.canvas.draw()
+    return [t.get_text() for ax in fig.axes for t in ax.get_yticklabels()] + \
+        [ax.yaxis.get_offset_text().get_text() for ax in fig.axes]
+
+
+def test_fig5c_gives_overlapping_robots_a_panel_each(rec):
+    """The synthetic robots all drive at y = 0: in one panel robot 2's lines would hide robot
+    1's. Their x positions are 0.5 m apart and stay in one panel."""
+    from recorder import plots
+
+    data = report.load_run(rec)
+    fig = plots.positions_figure(data, "y", "Fig. 5(c)")
+    assert [ax.get_title(loc="left") for ax in fig.axes] == ["robot 1", "robot 2"]
+    for ax, colour in zip(fig.axes, (plots._colour(0), plots._colour(1))):
+        assert {line.get_color() for line in ax.get_lines() if line.get_linestyle() != ":"} == {colour}
+    assert len(plots.positions_figure(data, "x", "Fig. 5(b)").axes) == 1
+
+
+def test_many_overlapping_robots_share_a_panel_with_a_marker_each(rec):
+    from recorder import plots
+
+    data = report.load_run(rec)
+    data.robots = {rid: dataclasses.replace(data.robots[1 + rid % 2], id=rid) for rid in range(1, 7)}
+    fig = plots.positions_figure(data, "y", "Fig. 5(c)")
+    (ax,) = fig.axes
+    shapes = [line.get_marker() for line in ax.get_lines() if line.get_linewidth() == 1.6]
+    assert len(shapes) == 6 and len(set(shapes)) == 6 and "o" not in shapes
+
+
+def test_mm_axes_have_no_offset_or_power_notation(rec, monkeypatch):
+    """Numerical noise of 1e-15 m once drew a mm axis labelled `1e-12`: plain ticks, at least
+    1 mm of range."""
+    from recorder import plots
+
+    data = report.load_run(rec)
+    for i, s in enumerate(data.robots.values()):
+        s.enc_y = 1e-15 * np.sin(np.arange(len(s.enc_y)) + i)
+        s.cam_y = 3e-15 * np.cos(np.arange(len(s.cam_y)))
+        s.y = 2e-15 * np.ones(len(s.y))
+        s.spacing_error = 0.003 + 1e-12 * np.arange(len(s.spacing_error))  # 3 mm, constant to 1e-9 mm
+    figures = []
+    monkeypatch.setattr(plots, "_save", lambda fig, out, name: figures.append(fig) or out / name)
+    plots.write_plots(data, Path(rec).parent / "plots")
+    assert len(figures) >= 7
+    for fig in figures:
+        texts = _tick_texts(fig)
+        assert all("e" not in t.lower() and "×" not in t for t in texts), (fig.get_suptitle(), texts)
+    figures[:] = [plots.positions_figure(data, "y", "Fig. 5(c)")]
+    lo, hi = figures[0].axes[0].get_ylim()
+    assert hi - lo >= 1.0 and lo < 0 < hi  # mm: the noise reads as a flat zero
+
+
+def test_overlapping_curves():
+    from recorder import plots
+
+    t = np.linspace(0, 10, 101)
+    assert plots.overlapping([(t, np.zeros_like(t)), (t, np.zeros_like(t) + 0.01)], span=1.0)
+    assert not plots.overlapping([(t, np.zeros_like(t)), (t, np.zeros_like(t) + 0.1)], span=1.0)
+    diverging = np.where(t < 3, 0.0, t - 3)  # together for 30 % of the time, then apart
+    assert not plots.overlapping([(t, np.zeros_like(t)), (t, diverging)], span=7.0)
+    assert not plots.overlapping([(t, t)], span=10.0)
 
 
 def test_bad_files_exit_2_with_one_line(tmp_path, capsys):
