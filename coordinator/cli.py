@@ -17,6 +17,7 @@ examples:
   platoon run scenarios/curve.toml --seed 7 --record runs/curve.mcap
   platoon params --set limiter.safety=0.8        tau_max and what follows from the parameters
   platoon report runs/paper-platoon.mcap         the paper's table and Fig. 5 plots from a recording
+  platoon export runs/paper-platoon.mcap --ros2 runs/paper-platoon-bag   the same run as a ROS 2 bag
   platoon scenarios                              the bundled scenarios
 """
 
@@ -97,6 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("info", help="duration, channels, counts and scenario of a recording")
     info_mod.add_arguments(p)
     p.set_defaults(func=info_mod.run)
+
+    from recorder import ros2_export  # rosbags is imported only when the command runs
+    p = sub.add_parser("export", help="a recording for other tools: --ros2 DIR writes a ROS 2 bag")
+    ros2_export.add_arguments(p)
+    p.set_defaults(func=ros2_export.run)
 
     p = sub.add_parser("report", help="the paper's table and Fig. 5-style plots from a recording")
     p.add_argument("file", help="an MCAP recording")

@@ -49,16 +49,21 @@ class RobotSeries:
     slip_speed: np.ndarray = field(default_factory=lambda: _empty(2))  # [m/s]
     slipping: np.ndarray = field(default_factory=lambda: _empty(2, dtype=bool))
     mu_true: np.ndarray = field(default_factory=lambda: _empty(2))  # friction under each wheel
+    wheel_angle: np.ndarray = field(default_factory=lambda: _empty(2))  # true wheel angle [rad]
+    wheel_rate: np.ndarray = field(default_factory=lambda: _empty(2))  # true wheel spin rate [rad/s]
     active: np.ndarray = field(default_factory=lambda: _empty(dtype=bool))
     # encoder odometry (NS/robot/{id}/pose)
     enc_t: np.ndarray = field(default_factory=_empty)
     enc_x: np.ndarray = field(default_factory=_empty)
     enc_y: np.ndarray = field(default_factory=_empty)
     enc_phi: np.ndarray = field(default_factory=_empty)
+    enc_v: np.ndarray = field(default_factory=_empty)  # the robot's own speed estimate [m/s]
+    enc_omega: np.ndarray = field(default_factory=_empty)  # [rad/s]
     # overhead camera (NS/camera/poses), at capture times
     cam_t: np.ndarray = field(default_factory=_empty)
     cam_x: np.ndarray = field(default_factory=_empty)
     cam_y: np.ndarray = field(default_factory=_empty)
+    cam_phi: np.ndarray = field(default_factory=_empty)
     # robot status (NS/robot/{id}/status)
     status_t: np.ndarray = field(default_factory=_empty)
     tau_limit: np.ndarray = field(default_factory=_empty)
@@ -258,8 +263,8 @@ def load_run(path: str | Path) -> RunData:
                 wr, wl = w.get("right"), w.get("left")
                 row = [msg.t, r.x, r.y, r.phi, r.v, float(r.active)]
                 for wh in (wr, wl):
-                    row += ([wh.torque, wh.slip_speed, float(wh.slipping), wh.mu] if wh is not None
-                            else [math.nan, math.nan, 0.0, math.nan])
+                    row += ([wh.torque, wh.slip_speed, float(wh.slipping), wh.mu, wh.angle, wh.rate]
+                            if wh is not None else [math.nan, math.nan, 0.0, math.nan, math.nan, math.nan])
                 lst["truth"].append(row)
             for r_id, r in by_id.items():
                 pred = by_id.get(r_id - 1)
@@ -269,7 +274,7 @@ def load_run(path: str | Path) -> RunData:
         elif kind == "pose":
             summary.on_pose(rid, msg)
             if rid in L:
-                L[rid]["enc"].append((msg.t, msg.x, msg.y, msg.phi))
+                L[rid]["enc"].append((msg.t, msg.x, msg.y, msg.phi, msg.v, msg.omega))
         elif kind == "status":
             summary.on_status(rid, msg)
             if rid in L:
@@ -280,7 +285,7 @@ def load_run(path: str | Path) -> RunData:
             tc = msg.t_capture if msg.t_capture > 0 else msg.t
             for r in msg.robots:
                 if r.id in L:
-                    L[r.id]["cam"].append((tc, r.x, r.y))
+                    L[r.id]["cam"].append((tc, r.x, r.y, r.phi))
         elif kind == "event":
             summary.on_event(msg.kind, msg.robot)
             events.append(msg)
@@ -298,22 +303,24 @@ def _arr(rows: list, width: int) -> np.ndarray:
 
 def _series(rid: int, lists: dict[str, list]) -> RobotSeries:
     s = RobotSeries(rid)
-    tr = _arr(lists["truth"], 14)
+    tr = _arr(lists["truth"], 18)
     if len(tr):
         s.t, s.x, s.y, s.phi, s.v = tr[:, 0], tr[:, 1], tr[:, 2], tr[:, 3], tr[:, 4]
         s.active = tr[:, 5] > 0.5
-        s.tau = tr[:, [6, 10]]
-        s.slip_speed = tr[:, [7, 11]]
-        s.slipping = tr[:, [8, 12]] > 0.5
-        s.mu_true = tr[:, [9, 13]]
-    enc = _arr(lists["enc"], 4)
+        s.tau = tr[:, [6, 12]]
+        s.slip_speed = tr[:, [7, 13]]
+        s.slipping = tr[:, [8, 14]] > 0.5
+        s.mu_true = tr[:, [9, 15]]
+        s.wheel_angle = tr[:, [10, 16]]
+        s.wheel_rate = tr[:, [11, 17]]
+    enc = _arr(lists["enc"], 6)
     if len(enc):
         enc = enc[np.argsort(enc[:, 0], kind="stable")]
-        s.enc_t, s.enc_x, s.enc_y, s.enc_phi = enc.T
-    cam = _arr(lists["cam"], 3)
+        s.enc_t, s.enc_x, s.enc_y, s.enc_phi, s.enc_v, s.enc_omega = enc.T
+    cam = _arr(lists["cam"], 4)
     if len(cam):
         cam = cam[np.argsort(cam[:, 0], kind="stable")]
-        s.cam_t, s.cam_x, s.cam_y = cam.T
+        s.cam_t, s.cam_x, s.cam_y, s.cam_phi = cam.T
     st = _arr(lists["status"], 7)
     if len(st):
         s.status_t, s.tau_limit = st[:, 0], st[:, 1]

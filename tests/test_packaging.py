@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from protocol.params import RobotParams
 from tests import wheelhouse
 from tests.conftest import ROOT, free_port
 
@@ -100,3 +101,15 @@ def test_run_paper_single_from_a_temporary_directory(installed, tmp_path):
     assert not robot["failed"] and robot["encoder_x"] > 1.0
     rep = _check([str(installed / "platoon"), "report", str(recording), "--no-plots"], cwd=tmp_path).stdout
     assert f"{robot['encoder_x']:.3f}, {robot['encoder_y']:.3f}" in rep, rep
+    # and `export --ros2` (rosbags must be a declared dependency): the wheels rolled without
+    # slipping (the limit holds), so each wheel turned by the distance over the wheel radius
+    _check([str(installed / "platoon"), "export", str(recording), "--ros2", "bag"], cwd=tmp_path)
+    from tests.test_ros2_export import read_bag
+
+    bag = read_bag(tmp_path / "bag")
+    x = [tr.transform.translation.x for _, m in bag["/tf"][1] for tr in m.transforms
+         if tr.child_frame_id == "robot_1/truth"]
+    (_, j0), (_, j1) = bag["/robot_1/joint_states"][1][0], bag["/robot_1/joint_states"][1][-1]
+    assert x[-1] - x[0] > 1.0
+    turned = [b - a for a, b in zip(j0.position, j1.position)]
+    assert turned == pytest.approx([(x[-1] - x[0]) / RobotParams().r] * 2, rel=1e-3)

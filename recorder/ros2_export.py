@@ -1,0 +1,172 @@
+"""`platoon export FILE --ros2 OUT`: a recording as a ROS 2 bag (rosbag2, MCAP storage, CDR).
+
+Only standard message types, so `ros2 bag play`, rviz2, PlotJuggler and Foxglove read the
+bag with a stock ROS 2 and nothing of ours:
+
+| topic | type | from |
+| --- | --- | --- |
+| `/clock` | `rosgraph_msgs/msg/Clock` | every world step |
+| `/tf` | `tf2_msgs/msg/TFMessage` | `world` -> `robot_{id}/truth` (world steps), `robot_{id}/encoder` (poses), `robot_{id}/camera` (camera frames): one message per time stamp, with every transform of that time |
+| `/robot_{id}/odom` | `nav_msgs/msg/Odometry` | the robot's encoder odometry (pose and v, omega) |
+| `/robot_{id}/camera/pose` | `geometry_msgs/msg/PoseStamped` | the overhead camera, at capture time |
+| `/robot_{id}/joint_states` | `sensor_msgs/msg/JointState` | the true wheel angles, rates and applied torques |
+
+Stamps and bag times are simulation time (the recording's `log_time`). The recording is
+read through `recorder.report.load_run`, the same per-robot series `platoon report` uses;
+the bag is written by `rosbags` (pure Python, no ROS installation).
+"""
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from recorder.report import RunData
+
+DISTRO = "ROS2_JAZZY"  # message definitions (identical for these types since Humble) and hashes
+WORLD = "world"
+TF, CLOCK = "/tf", "/clock"
+TYPES = {"tf": "tf2_msgs/msg/TFMessage", "clock": "rosgraph_msgs/msg/Clock", "odom": "nav_msgs/msg/Odometry",
+         "pose": "geometry_msgs/msg/PoseStamped", "joints": "sensor_msgs/msg/JointState"}
+
+
+def add_arguments(p) -> None:
+    p.add_argument("file", help="an MCAP recording of a run")
+    p.add_argument("--ros2", required=True, metavar="DIR",
+                   help="write a rosbag2 bag (MCAP storage, CDR, standard message types) to this new folder")
+
+
+def topics(rid: int) -> dict[str, str]:
+    return {"odom": f"/robot_{rid}/odom", "pose": f"/robot_{rid}/camera/pose",
+            "joints": f"/robot_{rid}/joint_states"}
+
+
+def _ns(t: float) -> int:
+    return int(round(t * 1e9))
+
+
+class _Build:
+    """Turns a RunData into (time ns, topic, type key, message) tuples; no I/O."""
+
+    def __init__(self, typestore):
+        self.T = typestore.types
+
+    def time(self, ns: int):
+        return self.T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def header(self, ns: int, frame: str):
+        return self.T["std_msgs/msg/Header"](stamp=self.time(ns), frame_id=frame)
+
+    def quat(self, phi: float):
+        return self.T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(phi / 2), w=math.cos(phi / 2))
+
+    def transform(self, ns: int, child: str, x: float, y: float, phi: float):
+        T = self.T
+        tr = T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.0),
+                                               rotation=self.quat(phi))
+        return T["geometry_msgs/msg/TransformStamped"](header=self.header(ns, WORLD), child_frame_id=child,
+                                                       transform=tr)
+
+    def pose(self, x: float, y: float, phi: float):
+        return self.T["geometry_msgs/msg/Pose"](position=self.T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                                                orientation=self.quat(phi))
+
+    def odometry(self, ns: int, rid: int, x, y, phi, v, omega):
+        T = self.T
+        V3 = T["geometry_msgs/msg/Vector3"]
+        twist = T["geometry_msgs/msg/Twist"](linear=V3(x=v, y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=omega))
+        zeros = np.zeros(36)  # covariance unknown
+        return T["nav_msgs/msg/Odometry"](
+            header=self.header(ns, WORLD), child_frame_id=f"robot_{rid}/encoder",
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=self.pose(x, y, phi), covariance=zeros),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=zeros))
+
+    def messages(self, run: "RunData") -> list[tuple[int, str, str, object]]:
+        T = self.T
+        out: list[tuple[int, str, str, object]] = []
+        tf: dict[int, list] = defaultdict(list)
+        clock: set[int] = set()
+        for rid, s in run.robots.items():
+            names = [f"robot_{rid}/right_wheel_joint", f"robot_{rid}/left_wheel_joint"]
+            top = topics(rid)
+            for i, t in enumerate(s.t):
+                ns = _ns(t)
+                clock.add(ns)
+                tf[ns].append(self.transform(ns, f"robot_{rid}/truth", s.x[i], s.y[i], s.phi[i]))
+                out.append((ns, top["joints"], "joints", T["sensor_msgs/msg/JointState"](
+                    header=self.header(ns, ""), name=names, position=np.array(s.wheel_angle[i], float),
+                    velocity=np.array(s.wheel_rate[i], float), effort=np.array(s.tau[i], float))))
+            for i, t in enumerate(s.enc_t):
+                ns = _ns(t)
+                tf[ns].append(self.transform(ns, f"robot_{rid}/encoder", s.enc_x[i], s.enc_y[i], s.enc_phi[i]))
+                out.append((ns, top["odom"], "odom", self.odometry(ns, rid, s.enc_x[i], s.enc_y[i], s.enc_phi[i],
+                                                                   s.enc_v[i], s.enc_omega[i])))
+            for i, t in enumerate(s.cam_t):
+                ns = _ns(t)
+                tf[ns].append(self.transform(ns, f"robot_{rid}/camera", s.cam_x[i], s.cam_y[i], s.cam_phi[i]))
+                out.append((ns, top["pose"], "pose", T["geometry_msgs/msg/PoseStamped"](
+                    header=self.header(ns, WORLD), pose=self.pose(s.cam_x[i], s.cam_y[i], s.cam_phi[i]))))
+        out += [(ns, TF, "tf", T["tf2_msgs/msg/TFMessage"](transforms=trs)) for ns, trs in tf.items()]
+        out += [(ns, CLOCK, "clock", T["rosgraph_msgs/msg/Clock"](clock=self.time(ns))) for ns in clock]
+        out.sort(key=lambda m: m[0])  # stable: within one time, in the order built
+        return out
+
+
+def typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(getattr(Stores, DISTRO))
+
+
+def write_bag(run: "RunData", out: str | Path) -> dict[str, tuple[str, int]]:
+    """Write the bag folder `out` (must not exist); topic -> (type, message count)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+    ts = typestore()
+    msgs = _Build(ts).messages(run)
+    counts: dict[str, list] = {}
+    writer = Writer(Path(out), version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)  # zstd chunks inside the MCAP file
+    writer.set_custom_data("platoon.scenario", run.name)
+    with writer:
+        conns = {}
+        for ns, topic, kind, msg in msgs:
+            conn = conns.get(topic)
+            if conn is None:
+                conn = conns[topic] = writer.add_connection(topic, TYPES[kind], typestore=ts)
+                counts[topic] = [TYPES[kind], 0]
+            writer.write(conn, ns, ts.serialize_cdr(msg, TYPES[kind]))
+            counts[topic][1] += 1
+    return {topic: (typ, n) for topic, (typ, n) in counts.items()}
+
+
+def run(args) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from coordinator.cli import UserError
+    from recorder.report import load_run
+
+    out = Path(args.ros2)
+    if out.exists():
+        raise UserError(f"{out} exists already; a bag is a new folder (remove it or pick another name)")
+    data = load_run(args.file)  # RecordingError (one line, exit 2) for a file that is not a run
+    counts = write_bag(data, out)
+    table = Table(title=f"{out} (rosbag2, MCAP storage, CDR): {data.name}, {data.summary.last_t:.2f} s")
+    table.add_column("topic")
+    table.add_column("type")
+    table.add_column("messages", justify="right")
+    for topic in sorted(counts):
+        table.add_row(topic, *map(str, counts[topic]))
+    console = Console()
+    console.print(table)
+    for note in data.notes:
+        console.print(f"[yellow]note[/]: {note}")
+    console.print(f"play it with: ros2 bag play {out}   (it carries /clock: run viewers with use_sim_time; "
+                  "rviz2 fixed frame `world`)", highlight=False)
+    return 0
