@@ -1,25 +1,39 @@
-"""`platoon replay FILE`: republish a recording on zenoh with its original timing.
+"""`platoon replay FILE...`: republish recordings on zenoh with their original timing.
 
-Messages go out in file order (the order the recorder received them), each under its
-original key expression (or with the namespace swapped, `--namespace`), paced by their
-log_time (simulation time) divided by `--rate`. The recorder's own channels (`/foxglove/*`,
-`NS/_rejected`, `NS/_liveliness`) are skipped unless `--include-internal`.
+Each message goes out under its original key expression (or with the namespace swapped,
+`--namespace`), paced by its log_time (simulation time) divided by `--rate`. One file
+plays in file order (the order the recorder received them); several are merged by log
+time. The recorder's own channels (`/foxglove/*`, `NS/_rejected`, `NS/_liveliness`) are
+skipped unless `--include-internal`.
+
+While it plays, the player takes commands from the keyboard (when stdin is a terminal)
+and from `NS/replay/control`, and reports on `NS/replay/status` (recorder/replay_control.py).
+The pacing rules are in recorder/playback.py, the reading in recorder/replay_source.py.
 """
 from __future__ import annotations
 
 import argparse
-import fnmatch
+import math
 import os
+import queue
+import re
 import sys
+import threading
 import time
+from pathlib import Path
 
 import zenoh
 from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from protocol import codec
 from protocol.bus import ENV_NAMESPACE, BusOptions, Node, StopFlag
+from protocol.messages import Clock
+from recorder import replay_control as control
+from recorder.playback import Timeline
 from recorder.reader import RecordingError, is_internal, iter_messages, summary
+from recorder.replay_source import END, LOOP_END, ReadAhead, Source, channel_matcher, merged
 
 
 def parse_rate(text: str) -> float:
@@ -35,23 +49,47 @@ def parse_rate(text: str) -> float:
     return value
 
 
+def _positive(what: str, allow_zero: bool):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+            raise argparse.ArgumentTypeError(f"{what} must be {'>= 0' if allow_zero else '> 0'}, got {text!r}")
+        return value
+    return parse
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of `platoon replay`. `--namespace` is the zenoh option of protocol.bus.add_bus_args.
 
-    Without --namespace (or PLATOON_NAMESPACE) the recording's own namespace is used.
+    Without --namespace (or PLATOON_NAMESPACE) each recording's own namespace is used.
     """
-    parser.add_argument("file", metavar="FILE", help="MCAP recording")
+    parser.add_argument("files", nargs="+", metavar="FILE",
+                        help="MCAP recording(s); several are merged by log time")
     parser.add_argument("--rate", type=parse_rate, default=1.0, metavar="R",
                         help="speed factor of simulation time (default 1; 0 or 'max' = as fast as possible)")
-    parser.add_argument("--topics", action="append", default=None, metavar="GLOB",
-                        help="only channels matching this fnmatch glob, on the full key expression or on the "
-                             "part after the namespace (repeatable), e.g. 'robot/*/pose'")
+    parser.add_argument("--topics", action="append", default=None, metavar="PATTERN",
+                        help="only channels matching this pattern, on the full key expression or on the part "
+                             "after the namespace (repeatable), e.g. 'robot/*/pose'")
+    parser.add_argument("--exclude", action="append", default=None, metavar="PATTERN",
+                        help="leave out channels matching this pattern (repeatable; wins over --topics)")
+    parser.add_argument("--regex", action="store_true",
+                        help="--topics and --exclude are regular expressions (matching the whole key), not globs")
     parser.add_argument("--start", type=float, default=None, metavar="S", help="start at this simulation time [s]")
     parser.add_argument("--end", type=float, default=None, metavar="S", help="stop after this simulation time [s]")
     parser.add_argument("--loop", action="store_true", help="start over at the end, until interrupted")
+    parser.add_argument("--start-paused", action="store_true",
+                        help="start paused: resume with space, or step with the right arrow / the control key")
+    parser.add_argument("--delay", type=_positive("--delay", True), default=0.0, metavar="S",
+                        help="wall seconds to wait before the first message (after --wait)")
+    parser.add_argument("--clock", type=_positive("--clock", False), default=None, metavar="HZ",
+                        help="publish the playback's simulation clock on NS/sim/clock at HZ (wall), paused "
+                             "or not, instead of the recorded clock")
     parser.add_argument("--include-internal", action="store_true",
                         help="also replay /foxglove/* (as foxglove/*), NS/_rejected and NS/_liveliness")
-    parser.add_argument("--wait", type=float, default=1.0, metavar="S",
+    parser.add_argument("--wait", type=_positive("--wait", True), default=1.0, metavar="S",
                         help="seconds to wait for a subscriber to appear before starting (default 1)")
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary line")
     ns = parser._option_string_actions.get("--namespace")  # from add_bus_args
@@ -65,16 +103,6 @@ def _requested_namespace(args: argparse.Namespace) -> str | None:
     """The namespace asked for with --namespace / PLATOON_NAMESPACE, None when not asked
     (add_arguments, called after add_bus_args, makes the option's default None)."""
     return getattr(args, "namespace", None) or None
-
-
-def _matcher(globs: list[str] | None, namespace: str | None):
-    def match(topic: str) -> bool:
-        if not globs:
-            return True
-        rel = topic[len(namespace) + 1:] if namespace and topic.startswith(namespace + "/") else None
-        return any(fnmatch.fnmatchcase(topic, g) or (rel is not None and fnmatch.fnmatchcase(rel, g))
-                   for g in globs)
-    return match
 
 
 def _key_for(topic: str, source_ns: str | None, target_ns: str | None) -> str:
@@ -93,107 +121,259 @@ def _valid_key(key: str) -> bool:
         return False
 
 
+def _period_ns(path: Path, sample: int = 2000) -> int:
+    """The recording's step: the median gap between distinct log times of its first messages
+    (0 when it has fewer than two). Loops put one step between the last and the next first."""
+    times = sorted({log for _, (_, log, _, _) in zip(range(sample), iter_messages(path))})
+    gaps = sorted(b - a for a, b in zip(times, times[1:]))
+    return gaps[len(gaps) // 2] if gaps else 0
+
+
+class Player:
+    """Sends the read-ahead's messages when the timeline says they are due, applying the
+    commands that arrive from the keyboard and the bus in between."""
+
+    def __init__(self, ahead: ReadAhead, timeline: Timeline, publish, first_ns: int, last_ns: int,
+                 period_ns: int, status=None, clock=None, clock_hz: float | None = None, progress=None):
+        self.ahead, self.tl, self.publish = ahead, timeline, publish
+        self.first, self.last, self.period = first_ns, last_ns, period_ns
+        self.status_out, self.clock_out, self.clock_hz, self.progress = status, clock, clock_hz, progress
+        self.commands: queue.Queue = queue.Queue()
+        self.wake = threading.Event()
+        self.gen = 0
+        self.pending = None
+        self.steps = 0
+        self.sent = 0
+        self.pass_last = None  # largest log time sent in this pass (for the loop seam)
+        self.quit = False
+
+    def command(self, cmd: tuple) -> None:
+        """Thread-safe: queue a command tuple (replay_control) and wake the player."""
+        self.commands.put(cmd)
+        self.wake.set()
+
+    def status(self, state: str) -> None:
+        if self.status_out is not None:
+            t = self._clamp(self.tl.position(time.monotonic()))
+            self.status_out(control.ReplayStatus(state=state, t=t / 1e9, sent=self.sent))
+
+    def _clamp(self, ns: int) -> int:
+        return min(max(ns, self.first), max(self.first, self.last))
+
+    def _apply(self, cmd: tuple, now: float) -> None:
+        kind = cmd[0]
+        if kind == "toggle":
+            kind = "resume" if self.tl.paused else "pause"
+        if kind == "pause":
+            self.tl.pause(now)
+        elif kind == "resume":
+            self.steps = 0
+            self.tl.resume(now)
+        elif kind == "step":
+            self.tl.pause(now)
+            self.steps += cmd[1]
+        elif kind in ("seek", "seek_by", "seek_start"):
+            target = {"seek": lambda: cmd[1], "seek_by": lambda: self.tl.position(now) + cmd[1],
+                      "seek_start": lambda: self.first}[kind]()
+            target = self._clamp(target)
+            self.gen = self.ahead.restart(target)
+            self.pending, self.steps, self.pass_last = None, 0, None
+            self.tl.seek(target, now)
+        elif kind == "rate":
+            if self.tl.rate > 0:
+                self.tl.set_rate(min(max(self.tl.rate * cmd[1], 0.01), 100.0), now)
+        elif kind == "quit":
+            self.quit = True
+        self.status("paused" if self.tl.paused else "playing")
+
+    def _tick_clock(self, now: float, next_tick: float) -> float:
+        if self.clock_out is None:
+            return math.inf
+        if now >= next_tick:
+            t = self._clamp(self.tl.position(now))
+            self.clock_out(Clock(step=int(round(t / self.period)) if self.period else 0, t=t / 1e9))
+            next_tick = max(next_tick + 1.0 / self.clock_hz, now)  # no catch-up burst after a stall
+        return next_tick
+
+    def run(self, stop) -> int:
+        next_tick = time.monotonic()
+        self.status("paused" if self.tl.paused else "playing")
+        while not stop and not self.quit:
+            now = time.monotonic()
+            while not self.commands.empty():
+                self._apply(self.commands.get_nowait(), now)
+            next_tick = self._tick_clock(now, next_tick)
+            nap = min(0.05, max(0.0, next_tick - now))
+            if self.pending is None:
+                got = self.ahead.get(timeout=nap)
+                if got is None:
+                    continue
+                gen, item = got
+                if gen != self.gen:
+                    continue  # read before a seek
+                if item is END:
+                    break
+                if item is LOOP_END:  # the next pass continues the line: first message one step after the last
+                    if self.pass_last is not None:
+                        self.tl.wrap(self.pass_last + self.period - self.first)
+                    self.pass_last = None
+                    continue
+                self.pending = item
+                self.tl.start(time.monotonic())  # the first message in range is in hand: anchor here
+            if self.tl.paused and not self.steps:
+                self.wake.wait(nap)
+                self.wake.clear()
+                continue
+            if self.steps:
+                self.steps -= 1
+            else:
+                delay = self.tl.due(self.pending.log_ns) - time.monotonic()
+                if delay > 0:
+                    self.wake.wait(min(delay, nap))
+                    self.wake.clear()
+                    continue
+            item, self.pending = self.pending, None
+            self.publish(item)
+            self.sent += 1
+            self.tl.published(item.log_ns)
+            self.pass_last = item.log_ns if self.pass_last is None else max(self.pass_last, item.log_ns)
+            if self.tl.paused and not self.steps:
+                self.status("paused")  # a step is done: scripts learn where it stopped
+            if self.progress is not None and self.sent % 64 == 0:
+                self.progress(item.log_ns, self.sent)
+        self.status("done")
+        return self.sent
+
+
+def _error(text: str) -> int:
+    print(f"error: {text}", file=sys.stderr)
+    return 2
+
+
 def run(args: argparse.Namespace) -> int:
     quiet = getattr(args, "quiet", False)
     err = Console(stderr=True)
+    files = [Path(f) for f in args.files]
     try:
-        s = summary(args.file)
+        summaries = [summary(f) for f in files]
     except RecordingError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return _error(str(exc))
     if args.start is not None and args.end is not None and args.end < args.start:
-        print(f"error: --end ({args.end}) is before --start ({args.start})", file=sys.stderr)
-        return 2
-    source_ns = s.namespace
-    target_ns = _requested_namespace(args) or source_ns
-    match = _matcher(args.topics, source_ns)
-    selected = [c.topic for c in s.channels
-                if match(c.topic) and (args.include_internal or not is_internal(c.topic))]
-    if not selected:
-        known = ", ".join(c.topic for c in s.channels) or "none"
-        want = " ".join(args.topics) if args.topics else "(all)"
-        print(f"error: {args.file}: no channel matches {want} (channels: {known})", file=sys.stderr)
-        return 2
-    keys = {}
-    for topic in selected:
-        key = _key_for(topic, source_ns, target_ns)
-        if _valid_key(key):
-            keys[topic] = key
-        else:
-            print(f"warning: skipping {topic}: `{key}` is not a valid zenoh key expression", file=sys.stderr)
+        return _error(f"--end ({args.end}) is before --start ({args.start})")
+    try:
+        match = channel_matcher(args.topics, args.exclude, args.regex)
+    except re.error as exc:
+        return _error(f"bad regular expression in --topics/--exclude: {exc}")
+    requested = _requested_namespace(args)
+    ctl_ns = requested or summaries[0].namespace or "platoon"
+    own_keys = {control.control_key(ctl_ns), control.status_key(ctl_ns)}
+    keys: list[str] = []  # publisher index -> key expression
+    sources: list[Source] = []
+    for path, s in zip(files, summaries):
+        topics: dict[str, int] = {}
+        for c in s.channels:
+            if not match(c.topic, s.namespace) or (not args.include_internal and is_internal(c.topic)):
+                continue
+            if args.clock is not None and c.topic.endswith("/sim/clock"):
+                continue  # --clock publishes the playback's own clock instead
+            key = _key_for(c.topic, s.namespace, requested or s.namespace)
+            if key in own_keys:
+                continue
+            if not _valid_key(key):
+                print(f"warning: skipping {c.topic}: `{key}` is not a valid zenoh key expression", file=sys.stderr)
+                continue
+            if key not in keys:
+                keys.append(key)
+            topics[c.topic] = keys.index(key)
+        sources.append(Source(path, topics, indexed=not s.truncated))
     if not keys:
-        print("error: nothing to replay", file=sys.stderr)
-        return 2
+        known = ", ".join(dict.fromkeys(c.topic for s in summaries for c in s.channels)) or "none"
+        want = " ".join(args.topics) if args.topics else "(all)"
+        if args.exclude:
+            want += " without " + " ".join(args.exclude)
+        return _error(f"{', '.join(map(str, files))}: no channel matches {want} (channels: {known})")
     start_ns = None if args.start is None else int(round(args.start * 1e9))
     end_ns = None if args.end is None else int(round(args.end * 1e9))
-    first = start_ns if start_ns is not None else (s.start_ns or 0)
-    last = end_ns if end_ns is not None else (s.end_ns or 0)
+    starts = [s.start_ns for s in summaries if s.start_ns is not None]
+    ends = [s.end_ns for s in summaries if s.end_ns is not None]
+    first = start_ns if start_ns is not None else min(starts, default=0)
+    last = min(end_ns, max(ends, default=0)) if end_ns is not None else max(ends, default=0)
     span = max(0.0, (last - first) / 1e9)
 
     stop = StopFlag()
     opts = BusOptions.from_args(args)
-    opts.namespace = target_ns or opts.namespace or "platoon"
+    opts.namespace = ctl_ns
     try:
         node = Node(opts, "replay")
     except Exception as exc:
         print(f"error: cannot join the bus: {exc}", file=sys.stderr)
         return 1
-    pubs: dict[str, zenoh.Publisher] = {}
+    pubs: list[zenoh.Publisher] = []
+    ahead = keyboard = None
     sent = 0
     t_wall = time.monotonic()
     try:
-        for topic, key in keys.items():
-            pubs[topic] = node.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-        deadline = time.monotonic() + max(0.0, args.wait)
-        while time.monotonic() < deadline and not stop:
-            if any(p.matching_status for p in pubs.values()):
-                break
-            stop.wait(0.02)
+        for key in keys:
+            pubs.append(node.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK))
+        status_pub = node.publisher(control.status_key(ctl_ns))  # undeclared by node.close()
+        clock_pub = node.publisher(f"{ctl_ns}/sim/clock") if args.clock is not None else None
+        timeline = Timeline(args.rate, first, paused=args.start_paused)
+        ahead = ReadAhead(lambda frm: merged(sources, frm if frm is not None else start_ns, end_ns), args.loop)
         progress = Progress(TextColumn("[bold]replay[/]"), BarColumn(),
                             TextColumn("{task.completed:.2f}/{task.total:.2f} s sim"),
                             TextColumn("{task.fields[sent]} msgs"), TimeElapsedColumn(),
                             console=err, disable=quiet or not err.is_terminal, transient=False)
+        task = progress.add_task("replay", total=span or 1.0, sent=0)
+        player = Player(
+            ahead, timeline, lambda item: pubs[item.key].put(item.data), first, last, _period_ns(files[0]),
+            status=lambda msg: status_pub.put(codec.encode(msg)),
+            clock=(lambda msg: clock_pub.put(codec.encode(msg))) if clock_pub is not None else None,
+            clock_hz=args.clock,
+            progress=lambda log, n: progress.update(task, completed=min(span, max(0.0, (log - first) / 1e9)),
+                                                    sent=n))
+
+        def on_control(sample: zenoh.Sample) -> None:
+            try:
+                player.command(control.parse(sample.payload.to_bytes()))
+            except ValueError as exc:
+                print(f"warning: ignored a command on {sample.key_expr}: {exc}", file=sys.stderr)
+
+        node._declared.append(node.session.declare_subscriber(control.control_key(ctl_ns), on_control))
+        node.announce()  # NS/alive/replay/0: the control key is listened to from now on
+        if control.Keyboard.available():
+            keyboard = control.Keyboard(player.command)
+            if not quiet:
+                err.print(control.HELP, style="dim")
+        deadline = time.monotonic() + args.wait
+        while time.monotonic() < deadline and not stop:
+            if any(p.matching_status.matching for p in pubs):
+                break
+            stop.wait(0.02)
+        if args.delay and not stop:
+            stop.wait(args.delay)
         with progress:
-            task = progress.add_task("replay", total=span or 1.0, sent=0)
-            while not stop:
-                wall0 = time.monotonic()
-                t0 = None
-                for topic, log_ns, _pub_ns, data in iter_messages(args.file, list(keys)):
-                    if stop:
-                        break
-                    if start_ns is not None and log_ns < start_ns:
-                        continue
-                    if end_ns is not None and log_ns > end_ns:
-                        continue
-                    if t0 is None:
-                        t0 = start_ns if start_ns is not None else min(first, log_ns)
-                    if args.rate > 0:
-                        delay = wall0 + (log_ns - t0) / 1e9 / args.rate - time.monotonic()
-                        if delay > 0 and stop.wait(delay):
-                            break
-                    pubs[topic].put(data)
-                    sent += 1
-                    if sent % 64 == 0:
-                        progress.update(task, completed=min(span, max(0.0, (log_ns - first) / 1e9)), sent=sent)
-                progress.update(task, completed=span or 1.0, sent=sent)
-                if not args.loop:
-                    break
-                if sent == 0:  # nothing in range: looping would spin
-                    break
+            sent = player.run(stop)
+            progress.update(task, completed=span or 1.0, sent=sent)
+        if ahead.error is not None:
+            return _error(f"reading the recording failed: {ahead.error}")
     finally:
-        for p in pubs.values():
+        if keyboard is not None:
+            keyboard.close()
+        if ahead is not None:
+            ahead.close()
+        for p in pubs:
             try:
                 p.undeclare()
             except Exception:
                 pass
         node.close()
-    if sent == 0 and not stop:
-        print(f"error: {args.file}: no message of the selected channels between "
-              f"{first / 1e9:.3f} s and {last / 1e9:.3f} s", file=sys.stderr)
-        return 2
+    if sent == 0 and not stop and not player.quit:
+        return _error(f"{', '.join(map(str, files))}: no message of the selected channels between "
+                      f"{first / 1e9:.3f} s and {last / 1e9:.3f} s")
     if not quiet:
+        source_ns = summaries[0].namespace
         err.print(f"replayed {sent} messages on {len(keys)} channels in {time.monotonic() - t_wall:.1f} s"
                   f"{' (interrupted)' if stop else ''}"
-                  + (f", namespace {escape(source_ns or '?')} -> {escape(target_ns)}"
-                     if target_ns and target_ns != source_ns else ""))
+                  + (f", namespace {escape(source_ns or '?')} -> {escape(requested)}"
+                     if requested and requested != source_ns else ""))
     return 0

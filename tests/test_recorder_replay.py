@@ -58,12 +58,17 @@ class Listener:
         self.ep = endpoint(free_port())
         self.session = open_session(listen=[self.ep])
         self.got: list[tuple[str, bytes, float]] = []
+        self.status: list[tuple[dict, float]] = []
         self._lock = threading.Lock()
         self.sub = self.session.declare_subscriber("**", self._on)
 
     def _on(self, sample):
+        key = str(sample.key_expr)
         with self._lock:
-            self.got.append((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+            if key.endswith("/replay/status"):  # the player's own reports, not replayed messages
+                self.status.append((json.loads(sample.payload.to_bytes()), time.monotonic()))
+            else:
+                self.got.append((key, sample.payload.to_bytes(), time.monotonic()))
 
     def close(self):
         self.sub.undeclare()
