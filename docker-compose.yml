@@ -1,13 +1,21 @@
 # The paper's platoon as containers: a zenoh router and one container per process, all
 # clients of the router. The coordinator attaches (starts nothing) and waits for the others.
-# Run:  docker compose up --abort-on-container-exit coordinator
-# The recording lands in ./runs/compose/paper-platoon.mcap.
+# Run, from the repository (docs/compose.md):
+#   docker compose up --build --abort-on-container-exit --exit-code-from coordinator
+# `up` starts every service (the coordinator depends on all of them), and exits with the
+# coordinator's status when the run is over. The recording lands in
+# ./runs/compose/paper-platoon.mcap. The router is published on 127.0.0.1:7448, not 7447
+# (where a local `platoon run` listens), so both can run at once and host-side tools can
+# join:  platoon replay ... --connect tcp/127.0.0.1:7448
 x-platoon: &platoon
   build: .
   image: platoon-sim:latest
-  depends_on: [router]
+  init: true  # a real PID 1 that forwards SIGTERM and reaps
+  depends_on:
+    router:
+      condition: service_started  # no health gate: every client retries its router for 60 s
   environment: &platoon-env
-    PLATOON_ZENOH_CONNECT: tcp/router:7447
+    PLATOON_ZENOH_CONNECT: tcp/router:7448
     PLATOON_ZENOH_MODE: client
     PLATOON_NAMESPACE: platoon
 
@@ -15,12 +23,25 @@ services:
   router:
     # pinned to the zenoh version of the eclipse-zenoh Python package (pyproject.toml)
     image: eclipse/zenoh:1.10.2
-    command: ["--no-multicast-scouting", "--listen", "tcp/0.0.0.0:7447"]
-    ports: ["7447:7447"]
+    command: ["--no-multicast-scouting", "--listen", "tcp/0.0.0.0:7448"]
+    ports: ["127.0.0.1:7448:7448"]
 
   coordinator:
     <<: *platoon
     command: ["platoon", "run", "paper-platoon", "--attach", "--quiet"]
+    depends_on:  # so that `docker compose up` starts the whole topology, whatever is named
+      router:
+        condition: service_started
+      world:
+        condition: service_started
+      recorder:
+        condition: service_started
+      robot1:
+        condition: service_started
+      robot2:
+        condition: service_started
+      robot3:
+        condition: service_started
 
   world:
     <<: *platoon
@@ -30,6 +51,7 @@ services:
     <<: *platoon
     command: ["platoon", "record", "--out", "/data/paper-platoon.mcap"]
     volumes: ["./runs/compose:/data"]
+    stop_grace_period: 20s  # on an abort it still writes the summary and indexes
 
   robot1:
     <<: *platoon

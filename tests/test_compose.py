@@ -1,20 +1,29 @@
-"""docker-compose.yml: it parses, names only real commands, and its topology runs.
+"""docker-compose.yml: it is a valid Compose file, `docker compose up` as the README says
+starts the whole topology, and that topology runs.
 
 There is no Docker engine on the test machines, so the topology is run without it: a zenoh
 router (our `platoon router`, standing in for the eclipse/zenoh image) and every service's
-own command and environment, in client mode against the router.
+own command and environment, in client mode against the router. The file is always checked
+against the Compose Specification's JSON schema (tests/data/compose-spec.json) and, where a
+`docker-compose` binary exists, by `docker-compose config` as well.
 """
 from __future__ import annotations
 
+import json
 import os
+import shlex
+import shutil
 import subprocess
 import sys
 import tomllib
+from pathlib import PurePosixPath
 
+import jsonschema
 import pytest
 import yaml
 
 from coordinator.cli import build_parser
+from protocol.bus import DEFAULT_ENDPOINT
 from tests.conftest import ROOT, free_port
 from tests.runtime_helpers import read_mcap, wait_for
 
@@ -25,6 +34,15 @@ def _services() -> dict:
     return yaml.safe_load(COMPOSE.read_text())["services"]
 
 
+def _router_endpoint(services: dict) -> str:
+    cmd = services["router"]["command"]
+    return cmd[cmd.index("--listen") + 1]
+
+
+def _port(endpoint: str) -> int:
+    return int(endpoint.rsplit(":", 1)[1])
+
+
 def test_compose_file_parses_and_names_only_real_commands():
     services = _services()
     assert {"router", "coordinator", "world", "recorder", "robot1", "robot2", "robot3"} <= set(services)
@@ -33,6 +51,7 @@ def test_compose_file_parses_and_names_only_real_commands():
     version = services["router"]["image"].split(":")[1]
     assert services["router"]["image"].startswith("eclipse/zenoh:")
     assert f">={version}" in zenoh_pin, "router image must match the Python zenoh version"
+    port = _port(_router_endpoint(services))
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
     parser = build_parser()
     for name, svc in services.items():
@@ -44,9 +63,92 @@ def test_compose_file_parses_and_names_only_real_commands():
         assert callable(args.func)
         env = svc["environment"]
         assert env["PLATOON_ZENOH_MODE"] == "client"
-        assert env["PLATOON_ZENOH_CONNECT"] == "tcp/router:7447"
+        assert env["PLATOON_ZENOH_CONNECT"] == f"tcp/router:{port}"
     assert "--attach" in services["coordinator"]["command"]
     assert (ROOT / "Dockerfile").exists()
+
+
+def test_compose_file_is_valid_compose():
+    """The Compose Specification's schema always; `docker-compose config` too where it exists."""
+    doc = yaml.safe_load(COMPOSE.read_text())
+    schema = json.loads((ROOT / "tests" / "data" / "compose-spec.json").read_text())
+    errors = sorted(jsonschema.Draft7Validator(schema).iter_errors(doc), key=lambda e: list(e.path))
+    assert not errors, [f"{'/'.join(map(str, e.path))}: {e.message}" for e in errors]
+    tool = shutil.which("docker-compose")
+    if tool:  # Debian's docker-compose (v1) validates without a Docker engine
+        r = subprocess.run([tool, "-f", str(COMPOSE), "config"], capture_output=True, text=True, timeout=60,
+                           cwd=ROOT)
+        assert r.returncode == 0, r.stderr
+        resolved = yaml.safe_load(r.stdout)["services"]
+        assert set(resolved) == set(doc["services"])
+        assert resolved["recorder"]["environment"] == doc["services"]["recorder"]["environment"]
+
+
+def test_readme_command_starts_everything_and_exits_with_the_coordinator():
+    services = _services()
+    line = next(l.strip() for l in (ROOT / "README.md").read_text().splitlines()
+                if l.strip().startswith("docker compose up"))
+    words = shlex.split(line.split("#")[0])
+    assert "--exit-code-from" in words and words[words.index("--exit-code-from") + 1] == "coordinator"
+    assert "--abort-on-container-exit" in words
+    named, rest = [], words[3:]
+    while rest:  # the service names given to `up` (options and --exit-code-from's value left out)
+        word = rest.pop(0)
+        if word == "--exit-code-from":
+            rest.pop(0)
+        elif not word.startswith("-"):
+            named.append(word)
+    # with no service named `up` starts all; a named one must pull in the rest through depends_on
+    started, todo = set(), list(named or services)
+    while todo:
+        name = todo.pop()
+        if name not in started:
+            started.add(name)
+            todo += list(services[name].get("depends_on") or [])
+    assert started == set(services), f"`{line}` leaves out {set(services) - started}"
+    # and the coordinator waits for every other service even when started alone
+    assert set(services["coordinator"]["depends_on"]) == set(services) - {"coordinator"}
+
+
+def test_router_port_does_not_collide_with_a_local_run():
+    services = _services()
+    port = _port(_router_endpoint(services))
+    assert port != _port(DEFAULT_ENDPOINT)
+    for mapping in services["router"]["ports"]:
+        host_ip, host_port, container_port = str(mapping).split(":")
+        assert host_ip == "127.0.0.1"  # not offered on every interface of the host (no auth yet)
+        assert int(host_port) == int(container_port) == port
+
+
+def test_dockerignore_keeps_the_context_small_but_complete():
+    """Patterns of .dockerignore, applied the way Docker does (last match wins): everything the
+    Dockerfile copies is in the context, and .venv, runs/ and .git are not."""
+    rules = [l.strip() for l in (ROOT / ".dockerignore").read_text().splitlines()
+             if l.strip() and not l.strip().startswith("#")]
+
+    def ignored(path: str) -> bool:
+        out = False
+        for rule in rules:
+            neg = rule.startswith("!")
+            pat = rule.lstrip("!").rstrip("/")
+            p = PurePosixPath(path)
+            hit = p.match(pat) or any(PurePosixPath(*p.parts[:i]).match(pat) for i in range(1, len(p.parts)))
+            if pat.startswith("**/"):
+                hit = hit or p.match(pat[3:])
+            if hit:
+                out = not neg
+        return out
+
+    copied = []
+    for line in (ROOT / "Dockerfile").read_text().splitlines():
+        if line.startswith("COPY "):
+            copied += line.split()[1:-1]
+    assert copied and not [c for c in copied if ignored(c)]
+    for name in ("scenarios/paper-platoon.toml", "coordinator/cli.py", "LICENSE"):
+        assert not ignored(name), name
+    for name in (".venv/bin/python", "runs/paper-platoon.mcap", ".git/HEAD", "tests/test_compose.py",
+                 "coordinator/__pycache__/cli.cpython-311.pyc"):
+        assert ignored(name), name
 
 
 @pytest.mark.integration
@@ -60,7 +162,8 @@ def test_compose_topology_runs_against_a_router(tmp_path):
     def start(name, cmd, env):
         logs[name] = open(tmp_path / f"{name}.log", "w")
         full_env = dict(os.environ, PYTHONUNBUFFERED="1")
-        full_env.update({k: str(v).replace("tcp/router:7447", endpoint) for k, v in env.items()})
+        full_env.update({k: str(v).replace(f"tcp/router:{_port(_router_endpoint(services))}", endpoint)
+                         for k, v in env.items()})
         cmd = [c.replace("/data/", f"{tmp_path}/") for c in cmd]
         procs[name] = subprocess.Popen([sys.executable, "-m", "coordinator.cli", *cmd[1:]], cwd=tmp_path,
                                        env=full_env, stdout=logs[name], stderr=subprocess.STDOUT)
