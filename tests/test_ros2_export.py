@@ -116,3 +116,17 @@ def test_bad_input_is_one_line_exit_2(bag, tmp_path, capsys):
     assert main(["export", str(tmp_path / "missing.mcap"), "--ros2", str(tmp_path / "b2")]) == 2
     assert capsys.readouterr().err.startswith("platoon export: error:")
     assert not (tmp_path / "b2").exists()
+
+
+def test_a_contract_v1_recording_exports_too(tmp_path):
+    """The kept v1 file (pose/status/cmd per robot) gives the same bag topics, one odometry
+    per recorded pose."""
+    from tests.conftest import ROOT
+
+    rec = ROOT / "tests" / "data" / "v1-paper-platoon-1s.mcap"
+    assert main(["export", str(rec), "--ros2", str(tmp_path / "bag")]) == 0
+    topics = read_bag(tmp_path / "bag")
+    counts = {ch.topic: ch.count for ch in reader.summary(rec).channels}
+    assert len(topics["/clock"][1]) == counts["platoon/world/truth"]
+    for rid in (1, 2, 3):
+        assert len(topics[f"/robot_{rid}/odom"][1]) == counts[f"platoon/robot/{rid}/pose"]
