@@ -99,7 +99,11 @@ def test_robot_behind_a_cut_link_is_failed_alone_and_rejoins(tmp_path, mode, set
         host.link(False)
         time.sleep(2.5)  # longer than the lockstep timeout: robot 2 is failed while cut off
         host.link(True)
-        code = procs["coordinator"].wait(timeout=120)
+        try:
+            code = procs["coordinator"].wait(timeout=90)
+        except subprocess.TimeoutExpired:
+            tails = {n: (tmp_path / f"{n}.log").read_text()[-1500:] for n in procs}
+            raise AssertionError(f"the run did not end; logs: {tails}") from None
         out = (tmp_path / "coordinator.log").read_text()
         result = json.loads([line for line in out.splitlines() if line.startswith("{")][-1])
         assert result["complete"], out

@@ -25,6 +25,7 @@ from world.motor import failed_robot_torques
 from world.dynamics import WorldCore
 from world.truth import camera_message, truth_message
 
+TOKEN_GRACE = 0.3  # s between a robot's token going and the robot being failed
 CLOCK_EVERY = 10  # steps between `sim/clock` messages (progress only; every message carries t)
 
 
@@ -115,7 +116,11 @@ class WorldProcess:
             return
         with self.cond:
             self.present[rid - 1] = alive
-        if not alive:
+        if not alive:  # a moment's grace: robots leaving on a `stop` that reached them first are not failures
+            threading.Timer(TOKEN_GRACE, self._token_gone, args=(rid,)).start()
+
+    def _token_gone(self, rid: int) -> None:
+        if not self.present[rid - 1]:
             self.fail(rid, "its liveliness token disappeared (process gone or link lost)")
 
     def fail(self, rid: int, why: str) -> None:
@@ -193,7 +198,7 @@ class WorldProcess:
                     deadline = time.monotonic() + self.sc.sim.lockstep_timeout
                 self.cond.wait(min(0.05, max(remaining, 0.001)))
             late = [] if self.stop else [int(i) + 1 for i in np.flatnonzero(self.active & ~self.answered)]
-        for rid in late:
+        for rid in late:  # ints, for the wire
             self.fail(rid, f"no state for step {self.step} within the lockstep timeout "
                            f"({self.sc.sim.lockstep_timeout:g} s)")
 
@@ -232,7 +237,7 @@ class WorldProcess:
                 late = self.active & ~self.answered
                 self.misses += late
                 silent_for = (self.step - self.last_answer) * self.dt  # sim s = wall s in real time
-                silent = [i + 1 for i in np.flatnonzero(self.active & (silent_for > self.sc.sim.lockstep_timeout))]
+                silent = [int(i) + 1 for i in np.flatnonzero(self.active & (silent_for > self.sc.sim.lockstep_timeout))]
             for rid in silent:
                 self.fail(rid, f"no state for {self.sc.sim.lockstep_timeout:g} s")
             self.advance()
