@@ -36,6 +36,9 @@ def add_arguments(p) -> None:
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
     p.add_argument("--attach", action="store_true",
                    help="start no processes: wait for a world, robots and a recorder started elsewhere")
+    p.add_argument("--external-robot", dest="external_robots", type=int, action="append", default=[], metavar="N",
+                   help="do not start robot N: wait for one started elsewhere, e.g. your own "
+                        "(repeatable; docs/own-robot.md)")
     p.add_argument("--log-dir", default=None, help="folder for the children's logs (default: runs/logs/<scenario>)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
@@ -192,10 +195,14 @@ class Coordinator:
                 pass
 
 
+def _child_connect(opts: BusOptions) -> list[str]:
+    """The endpoints a process of this run connects to: the coordinator's own."""
+    return [ep.replace("0.0.0.0", "127.0.0.1") for ep in opts.listen] or opts.connect
+
+
 def _child_bus_args(opts: BusOptions) -> list[str]:
     """Children connect to the coordinator's listen endpoint and listen on loopback themselves."""
-    connect = [ep.replace("0.0.0.0", "127.0.0.1") for ep in opts.listen] or opts.connect
-    child = BusOptions(connect=connect, config_file=opts.config_file, mode=opts.mode,
+    child = BusOptions(connect=_child_connect(opts), config_file=opts.config_file, mode=opts.mode,
                        scouting=opts.scouting, namespace=opts.namespace)
     args = child.child_args()
     if opts.mode == "peer":
@@ -262,6 +269,7 @@ def _progress(console, quiet: bool):
 def run(args) -> int:
     from rich.console import Console
 
+    from coordinator import external as external_mod
     from coordinator.errors import UserError
     from coordinator.launcher import Launcher
     from coordinator.scenarios import load_scenario
@@ -273,6 +281,7 @@ def run(args) -> int:
     if args.no_record:
         overrides.append("recorder.enabled=false")
     sc = load_scenario(args.scenario, overrides, args.seed)
+    external = external_mod.check(args.external_robots, sc.robots.count, args.attach)
     opts = BusOptions.from_args(args)
     if not args.attach and not opts.listen:
         opts.listen = [DEFAULT_ENDPOINT]
@@ -297,14 +306,18 @@ def run(args) -> int:
                 launcher.start("record", extra=["--out", str(record_path)])
             launcher.start("world")
             for rid in range(1, sc.robots.count + 1):
-                launcher.start("robot", rid)
+                if rid not in external:
+                    launcher.start("robot", rid)
         expected = coord.expected()
         console.print(f"[bold]{sc.name}[/]: {sc.robots.count} robot(s), {sc.sim.duration:g} s, "
                       f"{sc.sim.mode}, seed {sc.sim.seed}, limiter "
                       f"{'on' if sc.limiter.enabled else 'off'}; namespace {opts.namespace}, "
                       f"bus {', '.join(opts.listen or opts.connect)}")
+        startup_timeout = external_mod.startup_timeout(external, sc.sim.startup_timeout)
+        if external:
+            console.print(external_mod.instructions(external, _child_connect(opts), opts.namespace, startup_timeout))
         try:
-            _wait_for_processes(coord, launcher, expected, stop, sc.sim.startup_timeout, console)
+            _wait_for_processes(coord, launcher, expected, stop, startup_timeout, console)
         except RuntimeError as exc:
             console.print(f"[red]error[/] {exc}")
             return 1
