@@ -2,39 +2,18 @@
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
+from coordinator.harness import free_port, wait_for, wait_liveliness  # noqa: F401 (shared with the plugin)
+
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(predicate, timeout: float, interval: float = 0.02):
-    """Poll `predicate` until it is truthy or `timeout` passes; its last value."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    return predicate()
-
-
-def wait_liveliness(session, key: str, timeout: float = 10.0) -> bool:
-    """True once a liveliness token matching `key` is visible from the zenoh `session`."""
-    def present() -> bool:
-        return any(r.ok is not None for r in session.liveliness().get(key, timeout=0.5))
-    return bool(wait_for(present, timeout, interval=0.05))
+# The `platoon_run` fixture. The `pytest11` entry point already loads it where the package is
+# installed; naming it here too keeps it available without the install (pytest loads it once).
+pytest_plugins = ["coordinator.pytest_plugin"]
 
 
 def platoon_cmd(*args: str) -> list[str]:

@@ -9,7 +9,8 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from tests.conftest import ROOT, free_port, platoon_cmd, wait_for, wait_liveliness
+from coordinator.harness import processes_with, run_command
+from tests.conftest import ROOT, free_port, wait_for, wait_liveliness  # noqa: F401 (re-exported)
 
 
 class Run:
@@ -21,14 +22,10 @@ class Run:
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.mcap = tmp / f"{name}.mcap"
         self.logs = tmp / f"{name}-logs"
-        args = ["run", scenario, "--listen", self.endpoint, "--record", str(self.mcap), "--log-dir",
-                str(self.logs), "--quiet", "--json", "--namespace", f"t{self.port}"]
-        for s in sets:
-            args += ["--set", s]
-        if seed is not None:
-            args += ["--seed", str(seed)]
         self.namespace = f"t{self.port}"
-        self.proc = subprocess.Popen(platoon_cmd(*args, *extra), cwd=ROOT, stdout=subprocess.PIPE,
+        args = run_command(scenario, self.endpoint, self.namespace, self.mcap, self.logs, sets=sets, seed=seed,
+                           extra=extra)
+        self.proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True,
                                      env=dict(os.environ, PYTHONUNBUFFERED="1"))
 
@@ -54,17 +51,7 @@ class Run:
 
     def children(self) -> list[int]:
         """PIDs of this run's child processes (they connect to its endpoint)."""
-        pids = []
-        for d in Path("/proc").iterdir():
-            if not d.name.isdigit():
-                continue
-            try:
-                cmd = (d / "cmdline").read_bytes().decode(errors="replace").split("\0")
-            except OSError:
-                continue
-            if self.endpoint in cmd and "coordinator.cli" in cmd and "run" not in cmd:
-                pids.append(int(d.name))
-        return pids
+        return [pid for pid in processes_with(self.endpoint) if pid != self.proc.pid]
 
     def child_pid(self, role: str, rid: int | None = None) -> int | None:
         for pid in self.children():

@@ -111,17 +111,15 @@ def test_sigkill_of_a_robot_is_detected_reported_and_the_run_completes(tmp_path)
     assert r2["active"] is False and abs(r2["v"]) < 0.005, r2
 
 
-def test_lockstep_run_completes_after_a_robot_dies(tmp_path):
-    run = Run(tmp_path, "paper-platoon", "sim.duration=3.0",
-              "faults=[{kind=\"kill\", robot=3, t=1.0}]")
-    code, result, err = run.wait()
-    assert code == 1, "a failed component must give a non-zero exit"
-    assert result["complete"]
-    robots = {r["id"]: r for r in result["robots"]}
-    assert robots[3]["failed"] and not robots[1]["failed"]
-    topics = read_mcap(run.mcap)
-    assert len(topics[f"{run.namespace}/world/truth"]) == 301
-    assert any(e["kind"] == "robot_failed" and e["robot"] == 3 for e in events(topics, run.namespace))
+def test_lockstep_run_completes_after_a_robot_dies(platoon_run):
+    result = platoon_run("paper-platoon", set={"sim.duration": 3.0,
+                                               "faults": [{"kind": "kill", "robot": 3, "t": 1.0}]})
+    assert result.exit_code == 1, "a failed component must give a non-zero exit"
+    assert result.complete
+    assert result.robots[3].failed and not result.robots[1].failed
+    topics = read_mcap(result.recording)
+    assert len(topics[f"{result.namespace}/world/truth"]) == 301
+    assert any(e["kind"] == "robot_failed" and e["robot"] == 3 for e in events(topics, result.namespace))
 
 
 def test_sigkill_of_the_recorder_leaves_a_readable_file(tmp_path):
@@ -202,13 +200,12 @@ def test_ctrl_c_leaves_no_process_and_a_complete_recording(tmp_path):
         assert summary is not None and summary.statistics.message_count > 100
 
 
-def test_realtime_mode_keeps_pace_with_the_wall_clock(tmp_path):
-    run = Run(tmp_path, "paper-platoon", "sim.duration=1.5", extra=("--mode", "realtime"))
-    code, result, err = run.wait()
-    assert code == 0, err
-    assert result["complete"]
+def test_realtime_mode_keeps_pace_with_the_wall_clock(platoon_run):
+    result = platoon_run("paper-platoon", set={"sim.duration": 1.5}, args=("--mode", "realtime"))
+    assert result.exit_code == 0, result.diagnostics
+    assert result.complete
     # paced: a real-time run cannot finish its 1.5 simulated seconds in less wall time
-    assert result["run_wall_s"] >= 1.45
-    topics = read_mcap(run.mcap)
-    done = [e for e in events(topics, run.namespace) if e["kind"] == "run_complete"]
+    assert result.data["run_wall_s"] >= 1.45
+    topics = read_mcap(result.recording)
+    done = [e for e in events(topics, result.namespace) if e["kind"] == "run_complete"]
     assert done and "deadline misses" in done[0]["message"]
