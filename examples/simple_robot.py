@@ -337,20 +337,17 @@ def main(argv: list[str] | None = None) -> int:
                     help="zenoh endpoint of the run, as `platoon run` prints it (repeatable)")
     ap.add_argument("--id", type=int, required=True, help="which robot of the scenario this is (1 = leader)")
     ap.add_argument("--namespace", default="platoon", help="the run's key namespace (default platoon)")
-    ap.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                    help="endpoint the other processes may connect to (default tcp/127.0.0.1:0 for a "
-                         "loopback run, none otherwise)")
+    ap.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                    help="an endpoint the other processes may connect to (not needed: by default this "
+                         "robot connects to them)")
     ap.add_argument("--mode", choices=["peer", "client"], default="peer", help="zenoh session mode")
     args = ap.parse_args(argv)
-    listen = args.listen
-    if listen is None:  # peers mesh directly: let the others reach us, on loopback like `platoon run`'s own
-        listen = ["tcp/127.0.0.1:0"] if args.mode == "peer" and all("127.0.0.1" in c for c in args.connect) else []
 
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        session = zenoh.open(zenoh_config(args.connect, listen, args.mode))
+        session = zenoh.open(zenoh_config(args.connect, args.listen, args.mode))
     except Exception as exc:  # zenoh raises its own error type for a bad endpoint
         log(f"robot {args.id}: cannot open a zenoh session to {', '.join(args.connect)}: {exc}")
         return 2
@@ -362,6 +359,8 @@ def main(argv: list[str] | None = None) -> int:
         log(f"robot {args.id}: stopping after {robot.seq} states ({robot.bad} undecodable messages ignored)")
         return 0
     except (TimeoutError, ValueError, KeyError) as exc:
+        if stop.is_set():  # stopped while waiting for the scenario: nothing went wrong
+            return 0
         log(f"robot {args.id}: {exc}")
         return 2
     finally:
