@@ -20,7 +20,7 @@ import zenoh
 from protocol.argtypes import folder, out_file
 from protocol import codec, scenario as scenario_mod
 from protocol.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
-from protocol.faults import NOT_YET_DISTRIBUTED, FaultSchedule
+from protocol.faults import FaultSchedule
 from protocol.limits import RunLimits
 from protocol.messages import CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
 from recorder.summary import RunSummary, results_table
@@ -284,11 +284,6 @@ def run(args) -> int:
     if args.no_record:
         overrides.append("recorder.enabled=false")
     sc = load_scenario(args.scenario, overrides, args.seed)
-    not_distributed = FaultSchedule.of(sc).of_kind(*NOT_YET_DISTRIBUTED)
-    if not_distributed:  # TODO(issue 8, items 3 and 7): the shells' stall / link_loss, see protocol.faults
-        w = not_distributed[0]
-        raise UserError(f"faults of kind `{w.kind}` (robot {w.robot}, t={w.start:g} s) run in process only "
-                        "for now (`platoon sweep`); the distributed shells do not inject them yet")
     external = external_mod.check(args.external_robots, sc.robots.count, args.attach)
     opts = BusOptions.from_args(args)
     if not args.attach and not opts.listen:

@@ -23,6 +23,8 @@ end of the run); `kill` is permanent. Kinds:
 - `link_loss`: the robot's network link is down for the window: it hears nothing
   (sensors, neighbour, camera frames are lost, not queued) and nobody hears it. The
   world and the follower see the same as for a stall; it rejoins the same way.
+  Distributed, the robot process drops everything it receives and sends nothing for
+  `duration` wall seconds from its first sensors at or after `t`.
 
 Times are compared with a tolerance of 1 ns, so a fault at t = 0.07 s starts at step 7
 of a 0.01 s period although 7 * 0.01 is not exactly 0.07 in floating point.
@@ -36,10 +38,6 @@ from typing import Iterable
 KINDS = ("kill", "freeze_encoder", "comm_loss", "stall", "slow", "link_loss")
 SILENT = ("kill", "stall", "link_loss")  # kinds during which the robot does not answer (in process)
 EPS = 1e-9  # s
-# TODO(issue 8, item 3, the robot shell): `platoon run` refuses these until the robot
-# process drops all its traffic for the window (docs/scenarios.md, "[[faults]]").
-# Remove a kind from here once `platoon run` honours it.
-NOT_YET_DISTRIBUTED = ("link_loss",)
 
 
 @dataclass(frozen=True)

@@ -47,6 +47,9 @@ class RobotProcess:
         self.seq = 0
         self.timing_faults = FaultSchedule.of(scenario).for_robot(rid).of_kind("stall", "slow")
         self.stalled: list = []
+        self.link_faults = FaultSchedule.of(scenario).for_robot(rid).of_kind("link_loss")
+        self.links_lost: list = []
+        self.link_down_until = 0.0
         self.neighbour_alive = self.nid is not None
         self.neighbour_lost_reported = False
         self.lockstep = scenario.sim.mode == "lockstep"
@@ -63,6 +66,8 @@ class RobotProcess:
     # zenoh's receiving thread: no hand-off to another thread on the critical path. The
     # main thread only watches the neighbour timeout.
     def on_sensors(self, msg: Sensors, key: str) -> None:
+        if self._link_down(msg.t):
+            return  # link_loss fault: lost, not queued
         with self.lock:
             newest = self.sensors.step if self.sensors is not None else self.answered_step
             starved = time.monotonic() - self.last_sensors > STARVED_AFTER
@@ -84,6 +89,8 @@ class RobotProcess:
             self.node.reject(key, why)
 
     def on_neighbour(self, msg: State, key: str) -> None:
+        if self._link_down(None):
+            return
         with self.lock:
             k = self.answered_step + 1 if self.sensors is None else self.sensors.step
             if not k - 1 <= msg.step <= k + 1:
@@ -134,6 +141,19 @@ class RobotProcess:
         out = self.core.step(sensors, neighbour)
         self.pub_state.put(codec.encode(State.from_parts(out.cmd, out.pose, out.status, self.seq)))
         self.seq += 1
+
+    def _link_down(self, t: float | None) -> bool:
+        """Whether a `link_loss` fault has this robot's link down now (wall clock, like a
+        real outage). It starts at the first sensors at or after its time."""
+        now = time.monotonic()
+        if t is not None:
+            for fault in self.link_faults:
+                if fault.started(t) and fault not in self.links_lost:
+                    self.links_lost.append(fault)
+                    self.link_down_until = now + fault.duration
+                    self.node.event("warning", "fault_injected", f"fault: robot {self.rid} loses its link for "
+                                    f"{fault.duration:g} s at t={t:.2f} s", robot=self.rid)
+        return now < self.link_down_until
 
     def _play_faults(self, t: float) -> None:
         """`stall` (stop answering for a while, once) and `slow` (extra time every step):

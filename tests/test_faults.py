@@ -114,12 +114,6 @@ def test_a_stalled_robot_finds_the_camera_frames_waiting_a_cut_off_one_does_not(
     assert frames_of_the_window("link_loss") == 0
 
 
-def test_platoon_run_refuses_faults_the_shells_do_not_inject_yet(tmp_path):
-    proc = run_platoon("run", "paper-platoon", "--no-record", "--set",
-                       'faults=[{kind="link_loss", robot=2, t=1.0, duration=1.0}]', timeout=20, cwd=tmp_path)
-    assert proc.returncode == 2 and "link_loss" in proc.stderr and "Traceback" not in proc.stderr
-
-
 @pytest.mark.parametrize("fault, says", [
     ('{kind="stall", robot=2, t=1.0}', "duration > 0"),
     ('{kind="link_loss", robot=2, t=1.0, duration=0}', "duration > 0"),

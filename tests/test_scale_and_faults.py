@@ -28,11 +28,12 @@ def test_robots_count_alone_runs_thirty_robots_in_a_line(tmp_path):
     assert result["missing"] == {}
 
 
-def test_a_stalled_robot_is_failed_alone_and_rejoins(tmp_path):
-    """Robot 2 stops answering for 1.5 s (lockstep timeout 1 s): only it is failed, its
-    follower goes on without waiting for it, and it rejoins when it answers again."""
+@pytest.mark.parametrize("kind", ["stall", "link_loss"])
+def test_a_stalled_or_cut_off_robot_is_failed_alone_and_rejoins(tmp_path, kind):
+    """Robot 2 stops answering (stall) or loses its link for 1.5 s (lockstep timeout 1 s):
+    only it is failed, its follower goes on without waiting for it, and it rejoins."""
     run = Run(tmp_path, "paper-platoon", "sim.duration=8.0", "sim.lockstep_timeout=1.0", "sim.neighbour_timeout=0.5",
-              "faults=[{kind=\"stall\", robot=2, t=1.0, duration=1.5}]")
+              f"faults=[{{kind=\"{kind}\", robot=2, t=1.0, duration=1.5}}]")
     code, result, err = run.wait(timeout=120)
     assert result["complete"], err
     topics = read_mcap(run.mcap)
