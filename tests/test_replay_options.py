@@ -224,7 +224,7 @@ def test_clock_publishes_the_playback_time(listener, small):
     assert code == 0, err
     clock = [json.loads(d) for k, d, _ in list(listener.got) if k == "platoon/sim/clock"][len(paused):]
     ts = [c["t"] for c in clock]
-    assert ts == sorted(ts) and 0 < ts[-1] <= 0.58 + 1e-9
+    assert ts == sorted(ts) and 0 < ts[-1] <= 0.6  # never past the end of the recording (0.58 s + its last event)
     assert len(clock) >= 5  # ~0.6 s at 50 Hz: ~30
     assert all(c["step"] == round(c["t"] / 0.02) for c in clock)  # the recording's step is 20 ms
 
