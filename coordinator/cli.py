@@ -135,7 +135,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("router", help="a zenoh router for machines without zenohd (stand-in for docker's)")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="a zenoh JSON5 config, e.g. a security set's router.json5 (passwords and ACL)")
     p.set_defaults(func=lambda a: __import__("coordinator.router", fromlist=["run"]).run(a))
+
+    from coordinator import security as security_mod
+    p = sub.add_parser("secure", help="credentials and access control for runs across hosts (docs/runtime.md)")
+    security_mod.add_arguments(p)
+    p.set_defaults(func=security_mod.run)
 
     p = sub.add_parser("schema", help="the wire contract: its channels, or one message's JSON Schema",
                        description="Without KEY: every channel of the contract (docs/contract.md). With KEY "

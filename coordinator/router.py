@@ -1,7 +1,8 @@
 """`platoon router`: a zenoh router in a Python process, for machines without `zenohd`.
 
 Stands in for the `eclipse/zenoh` container of docker-compose.yml: clients connect to it
-exactly as they would to zenohd.
+exactly as they would to zenohd, and it takes the same config file (`--zenoh-config`,
+e.g. a security set's router.json5 with the passwords and the access-control list).
 """
 from __future__ import annotations
 
@@ -15,13 +16,24 @@ from protocol.bus import StopFlag, check_endpoint
 def run(args) -> int:
     for endpoint in args.listen or []:
         check_endpoint(endpoint, "--listen")
-    conf = zenoh.Config()
+    from coordinator.errors import UserError
+
+    config_file = getattr(args, "zenoh_config", None)
+    try:
+        conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    except zenoh.ZError as exc:
+        raise UserError(f"cannot read the zenoh config {config_file}: {str(exc).split(' at /')[0]}") from None
+    listen = args.listen or ["tcp/127.0.0.1:7447"]
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("listen/endpoints", json.dumps(args.listen or ["tcp/127.0.0.1:7447"]))
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
     stop = StopFlag()
-    session = zenoh.open(conf)
-    print(f"zenoh router listening on {', '.join(args.listen or ['tcp/127.0.0.1:7447'])}", flush=True)
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise UserError(f"cannot start the router on {', '.join(listen)}: {str(exc).split(' at /')[0]}") from None
+    secured = " (access control on)" if conf.get_json("access_control/enabled") == "true" else ""
+    print(f"zenoh router listening on {', '.join(listen)}{secured}", flush=True)
     try:
         while not stop.wait(0.2):
             pass

@@ -10,6 +10,7 @@ spacing errors and slip statistics. Exit status 0 when every component finished,
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import threading
 import time
@@ -204,13 +205,45 @@ def _child_connect(opts: BusOptions) -> list[str]:
 
 
 def _child_bus_args(opts: BusOptions) -> list[str]:
-    """Children connect to the coordinator's listen endpoint and listen on loopback themselves."""
-    child = BusOptions(connect=_child_connect(opts), config_file=opts.config_file, mode=opts.mode,
-                       scouting=opts.scouting, namespace=opts.namespace)
+    """Children connect to the coordinator's listen endpoint and listen on loopback themselves.
+
+    Secured, they are clients of the coordinator's router, each with its own credential,
+    and listen on nothing (a listening peer would take links without a password)."""
+    mode = "client" if opts.secure is not None else opts.mode
+    child = BusOptions(connect=_child_connect(opts), config_file=opts.config_file, mode=mode,
+                       scouting=opts.scouting, namespace=opts.namespace, secure=opts.secure)
     args = child.child_args()
-    if opts.mode == "peer":
+    if mode == "peer":
         args += ["--listen", "tcp/127.0.0.1:0"]
     return args
+
+
+def _secure(opts: BusOptions, sc, attach: bool):
+    """Apply `--secure [DIR]`: the coordinator becomes the router that checks every password
+    and applies the ACL (or, attached to someone else's router, a client with its own
+    credential). Returns the set, and whether it is a fresh one to remove at the end."""
+    from coordinator import security
+    from coordinator.errors import UserError
+
+    fresh = not opts.secure
+    if fresh and attach:
+        raise UserError("--secure without DIR makes credentials for the processes this run starts; with "
+                        "--attach give the set the others use: --secure DIR (`platoon secure init DIR`)")
+    sset = security.fresh_set(sc.robots.count, opts.namespace) if fresh else security.load_set(opts.secure)
+    opts.secure = str(sset.folder)
+    try:
+        sset.check_covers(sc.robots.count, opts.namespace)
+        if opts.listen:
+            opts.mode = "router"
+            opts.extra.update(sset.router_settings(opts.namespace, sc.robots.count, sc.robots.topology))
+        elif sset.namespace != opts.namespace:
+            raise UserError(f"the security set {sset.folder} protects namespace {sset.namespace}, "
+                            f"not {opts.namespace}")
+    except Exception:
+        if fresh:
+            shutil.rmtree(sset.folder, ignore_errors=True)
+        raise
+    return sset, fresh
 
 
 def process_age() -> float:
@@ -293,12 +326,15 @@ def run(args) -> int:
     opts = BusOptions.from_args(args)
     if not args.attach and not opts.listen:
         opts.listen = [DEFAULT_ENDPOINT]
+    secure_set, fresh_set = _secure(opts, sc, args.attach) if opts.secure is not None else (None, False)
     record = sc.recorder.enabled
     record_path = Path(args.record or f"runs/{sc.name}.mcap")
     stop = StopFlag()
     try:
         node = Node(opts, "coordinator")
     except zenoh.ZError as exc:
+        if fresh_set:
+            shutil.rmtree(secure_set.folder, ignore_errors=True)
         raise UserError(f"cannot open the zenoh session on {opts.listen or opts.connect}: {exc} "
                         "(is another run using the port? pick another with --listen)") from None
     from_file = record and not args.attach  # the table can be read from our own recording
@@ -320,7 +356,8 @@ def run(args) -> int:
         console.print(f"[bold]{sc.name}[/]: {sc.robots.count} robot(s), {sc.sim.duration:g} s, "
                       f"{sc.sim.mode}, seed {sc.sim.seed}, limiter "
                       f"{'on' if sc.limiter.enabled else 'off'}; namespace {opts.namespace}, "
-                      f"bus {', '.join(opts.listen or opts.connect)}")
+                      f"bus {', '.join(opts.listen or opts.connect)}"
+                      + (f", secured (credentials in {secure_set.folder})" if secure_set else ""))
         if launcher is not None:  # relative defaults land under the current directory: say where
             console.print(f"{'recording ' + str(record_path.resolve()) + ', ' if record else ''}"
                           f"logs {launcher.log_dir.resolve()}/", highlight=False)
@@ -376,6 +413,8 @@ def run(args) -> int:
             launcher.stop_all(grace=15.0)
         coord.close()
         node.close()
+        if fresh_set:
+            shutil.rmtree(secure_set.folder, ignore_errors=True)
     return _finish(args, sc, coord, launcher, record, record_path, interrupted, console)
 
 

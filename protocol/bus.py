@@ -24,6 +24,7 @@ ENV_LISTEN = "PLATOON_ZENOH_LISTEN"
 ENV_NAMESPACE = "PLATOON_NAMESPACE"
 ENV_MODE = "PLATOON_ZENOH_MODE"
 ENV_CONFIG = "PLATOON_ZENOH_CONFIG"
+ENV_SECURE = "PLATOON_SECURE"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 CLIENT_CONNECT_TIMEOUT_MS = 60000
 MAX_REJECT_KEYS = 256  # distinct keys counted one by one; the rest are counted together
@@ -49,6 +50,10 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--zenoh-mode", choices=["peer", "client"], default=os.environ.get(ENV_MODE, "peer"),
                    help=f"zenoh session mode (env {ENV_MODE}; default peer)")
     g.add_argument("--scouting", action="store_true", help="turn multicast scouting on (off by default)")
+    g.add_argument("--secure", nargs="?", const="", default=os.environ.get(ENV_SECURE), metavar="DIR",
+                   help=f"join with this process's own credential from the security set DIR (made by "
+                        f"`platoon secure init`; env {ENV_SECURE}); implies client mode. `platoon run "
+                        f"--secure` without DIR makes a fresh set for that run alone (docs/runtime.md, Security)")
     g.add_argument("--namespace", default=os.environ.get(ENV_NAMESPACE, DEFAULT_NAMESPACE),
                    help=f"key-expression namespace (env {ENV_NAMESPACE}; default {DEFAULT_NAMESPACE})")
 
@@ -100,13 +105,15 @@ class BusOptions:
     """Resolved zenoh options (from CLI args and environment)."""
 
     def __init__(self, connect=(), listen=(), config_file=None, mode="peer", scouting=False,
-                 namespace=DEFAULT_NAMESPACE):
+                 namespace=DEFAULT_NAMESPACE, secure=None):
         self.connect = list(connect)
         self.listen = list(listen)
         self.config_file = config_file
         self.mode = mode
         self.scouting = scouting
         self.namespace = namespace
+        self.secure = secure  # security set folder ("" = `platoon run` makes a fresh one)
+        self.extra: dict[str, object] = {}  # config path -> value, inserted last (the secure router)
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "BusOptions":
@@ -115,7 +122,7 @@ class BusOptions:
             connect=args.connect if args.connect else _split_env(ENV_CONNECT),
             listen=args.listen if args.listen else _split_env(ENV_LISTEN),
             config_file=args.zenoh_config, mode=args.zenoh_mode, scouting=args.scouting,
-            namespace=args.namespace)
+            namespace=args.namespace, secure=getattr(args, "secure", None))
         opts.validate()
         return opts
 
@@ -128,6 +135,9 @@ class BusOptions:
                 check_endpoint(ep, flag)
         if self.namespace is not None:  # None: replay's "the recording's own"
             check_namespace(self.namespace)
+        if self.secure and not os.path.isdir(self.secure):
+            raise BusOptionError(f"--secure `{self.secure}` is not a folder (a security set from "
+                                 f"`platoon secure init`; env {ENV_SECURE})")
         if self.config_file:
             path = self.config_file
             if not os.path.isfile(path):
@@ -148,11 +158,19 @@ class BusOptions:
             out += ["--zenoh-config", self.config_file]
         if self.scouting:
             out.append("--scouting")
+        if self.secure:
+            out += ["--secure", self.secure]
         return out
 
-    def zenoh_config(self) -> zenoh.Config:
+    def zenoh_config(self, identity: str | None = None) -> zenoh.Config:
+        """The session's config; with `secure`, `identity`'s credential from the set, in client mode."""
         conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
-        conf.insert_json5("mode", json.dumps(self.mode))
+        mode = self.mode
+        if self.secure is not None and mode != "router":
+            for path, value in credential(self.secure, identity).items():
+                conf.insert_json5(path, json.dumps(value))
+            mode = "client"  # a peer would accept unauthenticated links of its own
+        conf.insert_json5("mode", json.dumps(mode))
         # room for bursts (a 30-robot step is ~30 kB of truth and sensors) before a link is
         # "congested": 16 batches instead of 2 for data (docs/runtime.md, "What went missing")
         conf.insert_json5("transport/link/tx/queue/size/data", str(TX_QUEUE_BATCHES))
@@ -162,11 +180,44 @@ class BusOptions:
             conf.insert_json5("listen/endpoints", json.dumps(self.listen))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(self.connect))
-            if self.mode == "client":
+            if mode == "client":
                 # a client gives up at once by default; containers start in any order, so
                 # wait for the router as long as we would wait for the scenario
                 conf.insert_json5("connect/timeout_ms", str(CLIENT_CONNECT_TIMEOUT_MS))
+        for path, value in self.extra.items():
+            conf.insert_json5(path, json.dumps(value))
         return conf
+
+
+def identity_of(role: str, rid: int | str = 0) -> str:
+    """The user name a process authenticates as in a security set (`robot-2`, `world`, ...)."""
+    return f"robot-{rid}" if role == "robot" else role
+
+
+def credential(folder: str, identity: str | None) -> dict[str, object]:
+    """Config paths -> values of `identity`'s credential file in a security set folder.
+
+    The file (`DIR/<identity>.json`, written by `platoon secure init`) is a zenoh config
+    fragment: the user/password and, for a TLS set, the CA that signs the router.
+    """
+    if not folder:
+        raise FileNotFoundError("--secure needs the folder of a security set here "
+                                "(`platoon secure init DIR`; only `platoon run` makes a fresh one)")
+    path = os.path.join(folder, f"{identity}.json")
+    try:
+        with open(path) as f:
+            frag = json.load(f)
+        usrpwd = frag["transport"]["auth"]["usrpwd"]
+    except FileNotFoundError:
+        raise FileNotFoundError(f"no credential for {identity} in the security set {folder} "
+                                f"({path} is missing; `platoon secure init` makes one per process)") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise FileNotFoundError(f"{path} is not a credential of a security set ({exc})") from None
+    out: dict[str, object] = {"transport/auth/usrpwd": usrpwd}
+    tls = frag["transport"].get("link", {}).get("tls")
+    if tls:
+        out["transport/link/tls"] = tls
+    return out
 
 
 class StopFlag:
@@ -250,7 +301,7 @@ class Node:
         self.role = role
         self.rid = rid
         self.source = f"{role}/{rid}" if role == "robot" else role
-        self.session = zenoh.open(opts.zenoh_config())
+        self.session = zenoh.open(opts.zenoh_config(identity_of(role, rid)))
         self._declared: list = []
         self._events_pub = self.session.declare_publisher(self.keys.events)
         self.rejected = 0

@@ -1,0 +1,266 @@
+"""Identities and access control for a run, with zenoh's own user/password and ACL.
+
+A *security set* is a folder with one credential per process (`world.json`,
+`recorder.json`, `coordinator.json`, `robot-1.json` ... `robot-N.json`, and
+`observer.json` for tools that only watch), the router's password dictionary
+(`passwords.txt`), a router config with the access-control list (`router.json5`, for
+zenohd or `platoon router --zenoh-config`) and, with `--tls`, a CA and the router's
+certificate (`tls/`). Every process authenticates to the router as its own user and the
+router's ACL lets each user publish and subscribe only what its role needs
+(docs/runtime.md, "Security"). `platoon run --secure` makes a set in a temporary folder
+for one run and embeds the router; `platoon secure init DIR` makes one to distribute.
+"""
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from coordinator.errors import UserError
+from protocol.bus import check_namespace, identity_of
+from protocol.keys import DEFAULT_NAMESPACE
+
+SET_FILE = "set.json"
+PASSWORDS = "passwords.txt"
+ROUTER_CONFIG = "router.json5"
+TLS_DIR = "tls"
+SERVICES = ("coordinator", "world", "recorder", "observer")
+
+
+def _neighbour(topology: str, count: int, rid: int) -> int | None:
+    from robot_agent.reference import neighbour_of
+    return neighbour_of(topology, count, rid)
+
+
+@dataclass(frozen=True)
+class Grant:
+    """What one identity may do on the bus (key expressions relative to the namespace)."""
+
+    publish: tuple[str, ...] = ()    # put
+    subscribe: tuple[str, ...] = ()  # declare a subscriber, and receive puts
+    tokens: tuple[str, ...] = ()     # declare liveliness tokens
+    watch: tuple[str, ...] = ()      # liveliness subscribers and queries, and receive tokens
+    query: tuple[str, ...] = ()      # get, and receive the reply
+    serve: tuple[str, ...] = ()      # declare a queryable, receive queries, reply
+
+
+def grants(robots: int, topology: str = "ring") -> dict[str, Grant]:
+    """The access-control table by identity: the contract's publishers and subscribers."""
+    out = {
+        # the coordinator is trusted: it may watch everything, and alone controls the run
+        "coordinator": Grant(publish=("sim/control", "events"), subscribe=("**",),
+                             tokens=("alive/coordinator/0", "ready/coordinator/0"), watch=("**",),
+                             serve=("config",)),
+        "world": Grant(publish=("world/truth", "world/summary", "sim/clock", "camera/poses",
+                                "robot/*/sensors", "events"),
+                       subscribe=("robot/*/state", "sim/control"),
+                       tokens=("alive/world/0", "ready/world/0"), watch=("alive/**",), query=("config",)),
+        "recorder": Grant(publish=("events",), subscribe=("**",),
+                          tokens=("alive/recorder/0", "ready/recorder/0"), watch=("alive/**",),
+                          query=("config",)),
+        "observer": Grant(subscribe=("**",), watch=("**",), query=("config",)),
+    }
+    for rid in range(1, robots + 1):
+        nid = _neighbour(topology, robots, rid)
+        subscribe = (f"robot/{rid}/sensors", "sim/control") + ((f"robot/{nid}/state",) if nid else ())
+        out[identity_of("robot", rid)] = Grant(
+            publish=(f"robot/{rid}/state", "events"), subscribe=subscribe,
+            tokens=(f"alive/robot/{rid}", f"ready/robot/{rid}"), watch=("alive/**",), query=("config",))
+    return out
+
+
+def access_control(namespace: str, robots: int, topology: str = "ring") -> dict:
+    """zenoh's `access_control` config: default deny, one policy per identity (user name)."""
+    rules, subjects, policies = [], [], []
+    for who, g in grants(robots, topology).items():
+        mine = []
+        for name, flow, messages, keys in (
+                ("pub", "ingress", ["put"], g.publish),
+                # a client sends a put only where it knows of a subscriber, so it must see the
+                # subscriber declarations (a recorder's `NS/**` too); they carry no data
+                ("readers", "egress", ["declare_subscriber"], ("**",) if g.publish else ()),
+                ("sub", "ingress", ["declare_subscriber"], g.subscribe),
+                ("recv", "egress", ["put"], g.subscribe),
+                ("token", "ingress", ["liveliness_token"], g.tokens),
+                ("watch", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], g.watch),
+                ("seen", "egress", ["liveliness_token"], g.watch),
+                ("ask", "ingress", ["query"], g.query),
+                ("servers", "egress", ["declare_queryable"], g.query),
+                ("answer", "egress", ["reply"], g.query),
+                ("serve", "ingress", ["declare_queryable", "reply"], g.serve),
+                ("asked", "egress", ["query"], g.serve)):
+            if keys:
+                rule_id = f"{who}-{name}"
+                rules.append({"id": rule_id, "messages": messages, "flows": [flow], "permission": "allow",
+                              "key_exprs": [f"{namespace}/{k}" for k in keys]})
+                mine.append(rule_id)
+        subjects.append({"id": who, "usernames": [who]})
+        policies.append({"id": who, "rules": mine, "subjects": [who]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+# ---------------------------------------------------------------------------- the set on disk
+@dataclass(frozen=True)
+class SecuritySet:
+    """A security set folder, as written by `init_set`."""
+
+    folder: Path
+    robots: int
+    namespace: str
+    tls: bool
+
+    def identities(self) -> list[str]:
+        return list(SERVICES) + [identity_of("robot", i) for i in range(1, self.robots + 1)]
+
+    def check_covers(self, robots: int, namespace: str) -> None:
+        """A user error unless every process of a run of `robots` in `namespace` has a credential."""
+        if robots > self.robots:
+            raise UserError(f"the security set {self.folder} has credentials for {self.robots} robot(s), the "
+                            f"scenario has {robots}: make one with `platoon secure init DIR --robots {robots}`")
+        missing = [i for i in self.identities() if not (self.folder / f"{i}.json").is_file()]
+        if missing:
+            raise UserError(f"the security set {self.folder} has no credential for {', '.join(missing)}")
+        if not (self.folder / PASSWORDS).is_file():
+            raise UserError(f"the security set {self.folder} has no {PASSWORDS} (only the router's host needs "
+                            "it, and `platoon run` embeds the router)")
+
+    def router_settings(self, namespace: str, robots: int, topology: str) -> dict[str, object]:
+        """Config paths -> values that make a router authenticate and apply the ACL."""
+        out: dict[str, object] = {
+            "transport/auth/usrpwd": {"dictionary_file": str((self.folder / PASSWORDS).resolve())},
+            "access_control": access_control(namespace, robots, topology),
+        }
+        if self.tls:
+            tls = (self.folder / TLS_DIR).resolve()
+            out["transport/link/tls"] = {"listen_certificate": str(tls / "router.pem"),
+                                         "listen_private_key": str(tls / "router-key.pem")}
+        return out
+
+
+def load_set(folder: str | os.PathLike) -> SecuritySet:
+    path = Path(folder)
+    try:
+        meta = json.loads((path / SET_FILE).read_text())
+        return SecuritySet(path, int(meta["robots"]), str(meta["namespace"]), bool(meta.get("tls")))
+    except FileNotFoundError:
+        raise UserError(f"{path} is not a security set (no {SET_FILE}; make one with "
+                        "`platoon secure init DIR`)") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"{path / SET_FILE} is damaged: {exc}") from None
+
+
+def _write_private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+
+
+def _make_tls(folder: Path, hosts: list[str]) -> None:
+    """A CA and a router certificate for `hosts` (plus localhost and 127.0.0.1), with openssl."""
+    if shutil.which("openssl") is None:
+        raise UserError("--tls needs the `openssl` command, which is not installed")
+    tls = folder / TLS_DIR
+    tls.mkdir(mode=0o700, exist_ok=True)
+    names = list(dict.fromkeys([*hosts, "localhost", "127.0.0.1"]))
+    san = ",".join(f"IP:{h}" if h.replace(".", "").isdigit() or ":" in h else f"DNS:{h}" for h in names)
+    ext = tls / "router.ext"
+    ext.write_text(f"subjectAltName={san}\nbasicConstraints=CA:FALSE\n")
+
+    def ssl(*args: str) -> None:
+        done = subprocess.run(["openssl", *args], cwd=tls, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise UserError(f"openssl {args[0]} failed: {done.stderr.strip().splitlines()[-1:]}")
+
+    ssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-days", "825",
+        "-subj", "/CN=platoon-sim run CA", "-keyout", "ca-key.pem", "-out", "ca.pem")
+    ssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+        "-subj", f"/CN={names[0]}", "-keyout", "router-key.pem", "-out", "router.csr")
+    ssl("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem", "-CAcreateserial",
+        "-days", "825", "-extfile", "router.ext", "-out", "router.pem")
+    for name in ("router.csr", "router.ext", "ca.srl"):
+        (tls / name).unlink(missing_ok=True)
+    for name in ("ca-key.pem", "router-key.pem"):
+        os.chmod(tls / name, 0o600)
+
+
+def init_set(folder: str | os.PathLike, robots: int, namespace: str = DEFAULT_NAMESPACE,
+             tls_hosts: list[str] | None = None, topology: str = "ring") -> SecuritySet:
+    """Write a fresh security set into `folder` (created, or emptied of an older set)."""
+    path = Path(folder)
+    path.mkdir(mode=0o700, parents=True, exist_ok=True)
+    os.chmod(path, 0o700)
+    sset = SecuritySet(path, robots, namespace, bool(tls_hosts))
+    if tls_hosts:
+        _make_tls(path, tls_hosts)
+    lines = []
+    for who in sset.identities():
+        password = secrets.token_urlsafe(24)
+        lines.append(f"{who}:{password}")
+        cred: dict = {"mode": "client", "transport": {"auth": {"usrpwd": {"user": who, "password": password}}}}
+        if tls_hosts:
+            cred["transport"]["link"] = {"tls": {"root_ca_certificate": str((path / TLS_DIR / "ca.pem").resolve())}}
+        _write_private(path / f"{who}.json", json.dumps(cred, indent=2) + "\n")
+    _write_private(path / PASSWORDS, "\n".join(lines) + "\n")
+    router: dict = {"mode": "router", "scouting": {"multicast": {"enabled": False}}, "transport": {}}
+    for key, value in sset.router_settings(namespace, robots, topology).items():
+        node = router
+        *parents, leaf = key.split("/")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    _write_private(path / ROUTER_CONFIG,
+                   "// zenoh router config of a platoon-sim security set (docs/runtime.md, Security)\n"
+                   + json.dumps(router, indent=2) + "\n")
+    _write_private(path / SET_FILE, json.dumps({"robots": robots, "namespace": namespace, "tls": bool(tls_hosts),
+                                                "topology": topology}, indent=2) + "\n")
+    return sset
+
+
+def fresh_set(robots: int, namespace: str) -> SecuritySet:
+    """A set in a new temporary folder, for one `platoon run --secure` (removed by the caller)."""
+    return init_set(tempfile.mkdtemp(prefix="platoon-secure-"), robots, namespace)
+
+
+# ---------------------------------------------------------------------------- `platoon secure`
+def add_arguments(p) -> None:
+    sub = p.add_subparsers(dest="secure_command", metavar="ACTION")
+    sub.required = True
+    q = sub.add_parser("init", help="write a security set (credentials, router config with the ACL) to DIR")
+    q.add_argument("dir", help="folder to write the set to (created; an existing set is kept unless --force)")
+    q.add_argument("--robots", type=int, default=3, help="credentials for robots 1..N (default 3)")
+    q.add_argument("--namespace", default=os.environ.get("PLATOON_NAMESPACE", DEFAULT_NAMESPACE),
+                   help="the namespace the router's ACL protects (env PLATOON_NAMESPACE; default platoon)")
+    q.add_argument("--tls", action="append", default=[], metavar="HOST",
+                   help="also make a CA and a router certificate for HOST (repeatable; needs openssl); "
+                        "then use tls/HOST:PORT endpoints")
+    q.add_argument("--force", action="store_true", help="replace an existing set (every host needs the new one)")
+
+
+def run(args) -> int:
+    if not 1 <= args.robots <= 10000:
+        raise UserError(f"--robots must be within 1..10000, not {args.robots}")
+    check_namespace(args.namespace)  # BusOptionError: one line, exit 2
+    args.namespace = args.namespace.strip("/")
+    path = Path(args.dir)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{path} exists and is not a folder")
+    if (path / SET_FILE).exists() and not args.force:
+        sset = load_set(path)
+        print(f"{path}: security set for {sset.robots} robot(s) in namespace {sset.namespace} already there "
+              "(kept; --force replaces it)")
+        return 0
+    sset = init_set(path, args.robots, args.namespace, args.tls)
+    print(f"{path}: security set for {sset.robots} robot(s) in namespace {sset.namespace}"
+          f"{', TLS for ' + ', '.join(args.tls) if args.tls else ''}")
+    print(f"  router:  zenohd -c {path / ROUTER_CONFIG}   or   platoon router --zenoh-config {path / ROUTER_CONFIG}"
+          f" (keep {PASSWORDS} on that host only)")
+    print(f"  a process: platoon world --secure {path} --connect tcp/ROUTER:7447   (give each host only the "
+          "credential files of its processes)")
+    print(f"  a whole run here: platoon run SCENARIO --secure {path}")
+    return 0
