@@ -7,6 +7,11 @@
 # ./runs/compose/paper-platoon.mcap. The router is published on 127.0.0.1:7448, not 7447
 # (where a local `platoon run` listens), so both can run at once and host-side tools can
 # join:  platoon replay ... --connect tcp/127.0.0.1:7448
+# Secured always: `secure-init` writes a security set (one credential per process, the
+# router's passwords and access-control list) into the `secure` volume once; the router
+# admits only those credentials and lets each process publish and read only what its role
+# needs (docs/runtime.md, "Security"). A host-side tool needs a credential of the set too,
+# e.g. the read-only one: docker compose cp secure-init:/secure/observer.json .
 x-platoon: &platoon
   build: .
   image: platoon-sim:latest
@@ -18,18 +23,33 @@ x-platoon: &platoon
     PLATOON_ZENOH_CONNECT: tcp/router:7448
     PLATOON_ZENOH_MODE: client
     PLATOON_NAMESPACE: platoon
+    PLATOON_SECURE: /secure
+  volumes: ["secure:/secure:ro"]
 
 services:
+  secure-init:
+    <<: *platoon
+    depends_on: []
+    # keeps an existing set (every container must use the same one); --force makes a new one
+    command: ["platoon", "secure", "init", "/secure", "--robots", "3"]
+    volumes: ["secure:/secure"]
+
   router:
     # pinned to the zenoh version of the eclipse-zenoh Python package (pyproject.toml)
     image: eclipse/zenoh:1.10.2
-    command: ["--no-multicast-scouting", "--listen", "tcp/0.0.0.0:7448"]
+    command: ["--config", "/secure/router.json5", "--no-multicast-scouting", "--listen", "tcp/0.0.0.0:7448"]
+    depends_on:
+      secure-init:
+        condition: service_completed_successfully
+    volumes: ["secure:/secure:ro"]
     ports: ["127.0.0.1:7448:7448"]
 
   coordinator:
     <<: *platoon
     command: ["platoon", "run", "paper-platoon", "--attach", "--quiet"]
     depends_on:  # so that `docker compose up` starts the whole topology, whatever is named
+      secure-init:
+        condition: service_completed_successfully
       router:
         condition: service_started
       world:
@@ -50,7 +70,7 @@ services:
   recorder:
     <<: *platoon
     command: ["platoon", "record", "--out", "/data/paper-platoon.mcap"]
-    volumes: ["./runs/compose:/data"]
+    volumes: ["./runs/compose:/data", "secure:/secure:ro"]
     stop_grace_period: 20s  # on an abort it still writes the summary and indexes
 
   robot1:
@@ -64,3 +84,6 @@ services:
   robot3:
     <<: *platoon
     command: ["platoon", "robot", "--id", "3"]
+
+volumes:
+  secure:

@@ -230,9 +230,9 @@ def _secure(opts: BusOptions, sc, attach: bool):
         raise UserError("--secure without DIR makes credentials for the processes this run starts; with "
                         "--attach give the set the others use: --secure DIR (`platoon secure init DIR`)")
     sset = security.fresh_set(sc.robots.count, opts.namespace) if fresh else security.load_set(opts.secure)
-    opts.secure = str(sset.folder)
+    opts.secure = str(sset.folder.resolve())
     try:
-        sset.check_covers(sc.robots.count, opts.namespace)
+        sset.check_covers(sc.robots.count, router=bool(opts.listen))
         if opts.listen:
             opts.mode = "router"
             opts.extra.update(sset.router_settings(opts.namespace, sc.robots.count, sc.robots.topology))

@@ -118,15 +118,16 @@ class SecuritySet:
     def identities(self) -> list[str]:
         return list(SERVICES) + [identity_of("robot", i) for i in range(1, self.robots + 1)]
 
-    def check_covers(self, robots: int, namespace: str) -> None:
-        """A user error unless every process of a run of `robots` in `namespace` has a credential."""
+    def check_covers(self, robots: int, router: bool) -> None:
+        """A user error unless every process of a run of `robots` has a credential (and, for
+        the host that runs the router, the password dictionary is there)."""
         if robots > self.robots:
             raise UserError(f"the security set {self.folder} has credentials for {self.robots} robot(s), the "
                             f"scenario has {robots}: make one with `platoon secure init DIR --robots {robots}`")
         missing = [i for i in self.identities() if not (self.folder / f"{i}.json").is_file()]
         if missing:
             raise UserError(f"the security set {self.folder} has no credential for {', '.join(missing)}")
-        if not (self.folder / PASSWORDS).is_file():
+        if router and not (self.folder / PASSWORDS).is_file():
             raise UserError(f"the security set {self.folder} has no {PASSWORDS} (only the router's host needs "
                             "it, and `platoon run` embeds the router)")
 
@@ -183,10 +184,11 @@ def _make_tls(folder: Path, hosts: list[str]) -> None:
         "-subj", f"/CN={names[0]}", "-keyout", "router-key.pem", "-out", "router.csr")
     ssl("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem", "-CAcreateserial",
         "-days", "825", "-extfile", "router.ext", "-out", "router.pem")
-    for name in ("router.csr", "router.ext", "ca.srl"):
+    # the CA key is not kept: it could sign a router that every process would trust; a
+    # new router certificate means a new set (`--force`)
+    for name in ("router.csr", "router.ext", "ca.srl", "ca-key.pem"):
         (tls / name).unlink(missing_ok=True)
-    for name in ("ca-key.pem", "router-key.pem"):
-        os.chmod(tls / name, 0o600)
+    os.chmod(tls / "router-key.pem", 0o600)
 
 
 def init_set(folder: str | os.PathLike, robots: int, namespace: str = DEFAULT_NAMESPACE,
@@ -204,7 +206,7 @@ def init_set(folder: str | os.PathLike, robots: int, namespace: str = DEFAULT_NA
         lines.append(f"{who}:{password}")
         cred: dict = {"mode": "client", "transport": {"auth": {"usrpwd": {"user": who, "password": password}}}}
         if tls_hosts:
-            cred["transport"]["link"] = {"tls": {"root_ca_certificate": str((path / TLS_DIR / "ca.pem").resolve())}}
+            cred["transport"]["link"] = {"tls": {"root_ca_certificate": f"{TLS_DIR}/ca.pem"}}
         _write_private(path / f"{who}.json", json.dumps(cred, indent=2) + "\n")
     _write_private(path / PASSWORDS, "\n".join(lines) + "\n")
     router: dict = {"mode": "router", "scouting": {"multicast": {"enabled": False}}, "transport": {}}

@@ -198,7 +198,8 @@ def credential(folder: str, identity: str | None) -> dict[str, object]:
     """Config paths -> values of `identity`'s credential file in a security set folder.
 
     The file (`DIR/<identity>.json`, written by `platoon secure init`) is a zenoh config
-    fragment: the user/password and, for a TLS set, the CA that signs the router.
+    fragment: the user/password and, for a TLS set, the CA that signs the router's
+    certificate (named relative to DIR).
     """
     if not folder:
         raise FileNotFoundError("--secure needs the folder of a security set here "
@@ -215,8 +216,9 @@ def credential(folder: str, identity: str | None) -> dict[str, object]:
         raise FileNotFoundError(f"{path} is not a credential of a security set ({exc})") from None
     out: dict[str, object] = {"transport/auth/usrpwd": usrpwd}
     tls = frag["transport"].get("link", {}).get("tls")
-    if tls:
-        out["transport/link/tls"] = tls
+    if tls:  # file names relative to the set, so a set can be copied to another host's folder
+        out["transport/link/tls"] = {k: os.path.join(folder, v) if isinstance(v, str) else v
+                                     for k, v in tls.items()}
     return out
 
 

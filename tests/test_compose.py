@@ -1,9 +1,10 @@
 """docker-compose.yml: it is a valid Compose file, `docker compose up` as the README says
 starts the whole topology, and that topology runs.
 
-There is no Docker engine on the test machines, so the topology is run without it: a zenoh
-router (our `platoon router`, standing in for the eclipse/zenoh image) and every service's
-own command and environment, in client mode against the router. The file is always checked
+There is no Docker engine on the test machines, so the topology is run without it: the
+`secure-init` service's command, then a zenoh router (our `platoon router`, standing in for
+the eclipse/zenoh image, with the router config of the set the init wrote) and every
+service's own command and environment, in client mode against the router. The file is always checked
 against the Compose Specification's JSON schema (tests/data/compose-spec.json) and, where a
 `docker-compose` binary exists, by `docker-compose config` as well.
 """
@@ -64,7 +65,12 @@ def test_compose_file_parses_and_names_only_real_commands():
         env = svc["environment"]
         assert env["PLATOON_ZENOH_MODE"] == "client"
         assert env["PLATOON_ZENOH_CONNECT"] == f"tcp/router:{port}"
+        assert env["PLATOON_SECURE"] == "/secure", f"{name} must use the security set"
+        assert any(v.startswith("secure:/secure") for v in svc["volumes"]), f"{name} must mount the set"
     assert "--attach" in services["coordinator"]["command"]
+    assert services["secure-init"]["command"][1:4] == ["secure", "init", "/secure"]
+    router = services["router"]["command"]
+    assert router[router.index("--config") + 1] == "/secure/router.json5", "the router must apply the set's ACL"
     assert (ROOT / "Dockerfile").exists()
 
 
@@ -116,7 +122,7 @@ def test_router_port_does_not_collide_with_a_local_run():
     assert port != _port(DEFAULT_ENDPOINT)
     for mapping in services["router"]["ports"]:
         host_ip, host_port, container_port = str(mapping).split(":")
-        assert host_ip == "127.0.0.1"  # not offered on every interface of the host (no auth yet)
+        assert host_ip == "127.0.0.1"  # not offered on every interface of the host (credentials or not)
         assert int(host_port) == int(container_port) == port
 
 
@@ -159,24 +165,32 @@ def test_compose_topology_runs_against_a_router(tmp_path):
     procs = {}
     logs = {}
 
+    def here(text) -> str:  # the containers' paths and the router's name, on this machine
+        return (str(text).replace(f"tcp/router:{_port(_router_endpoint(services))}", endpoint)
+                .replace("/data/", f"{tmp_path}/").replace("/secure", f"{tmp_path}/secure"))
+
     def start(name, cmd, env):
         logs[name] = open(tmp_path / f"{name}.log", "w")
         full_env = dict(os.environ, PYTHONUNBUFFERED="1")
-        full_env.update({k: str(v).replace(f"tcp/router:{_port(_router_endpoint(services))}", endpoint)
-                         for k, v in env.items()})
-        cmd = [c.replace("/data/", f"{tmp_path}/") for c in cmd]
-        procs[name] = subprocess.Popen([sys.executable, "-m", "coordinator.cli", *cmd[1:]], cwd=tmp_path,
-                                       env=full_env, stdout=logs[name], stderr=subprocess.STDOUT)
+        full_env.update({k: here(v) for k, v in env.items()})
+        procs[name] = subprocess.Popen([sys.executable, "-m", "coordinator.cli", *map(here, cmd[1:])],
+                                       cwd=tmp_path, env=full_env, stdout=logs[name], stderr=subprocess.STDOUT)
 
     try:
-        start("router", ["platoon", "router", "--listen", endpoint], {})
+        init = services["secure-init"]
+        start("secure-init", init["command"], init["environment"])
+        assert procs["secure-init"].wait(timeout=30) == 0, (tmp_path / "secure-init.log").read_text()
+        zenohd = services["router"]["command"]
+        start("router", ["platoon", "router", "--listen", endpoint, "--zenoh-config",
+                         zenohd[zenohd.index("--config") + 1]], {})
         for name, svc in services.items():
-            if name != "router":
+            if name not in ("router", "secure-init"):
                 start(name, svc["command"], svc["environment"])
         code = procs["coordinator"].wait(timeout=240)
         log = (tmp_path / "coordinator.log").read_text()
         assert code == 0, log
         assert "final positions" in log
+        assert "access control on" in (tmp_path / "router.log").read_text()
         for name in ("world", "recorder", "robot1", "robot2", "robot3"):
             assert wait_for(lambda: procs[name].poll() is not None, timeout=20), f"{name} did not exit"
             assert procs[name].returncode == 0, (tmp_path / f"{name}.log").read_text()
