@@ -364,6 +364,9 @@ def run(args) -> int:
         startup_timeout = external_mod.startup_timeout(external, sc.sim.startup_timeout)
         if external:
             console.print(external_mod.instructions(external, _child_connect(opts), opts.namespace, startup_timeout))
+            if secure_set:
+                console.print(f"secured: an external robot N joins as a client with its own credential, "
+                              f"`platoon robot ... --secure {opts.secure}` (robot-N.json from that folder)")
         try:
             _wait_for_processes(coord, launcher, expected, stop, startup_timeout, console)
         except RuntimeError as exc:
