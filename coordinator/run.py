@@ -27,6 +27,7 @@ from protocol.messages import CameraPoses, Clock, Control, Event, State, Truth, 
 from recorder.summary import RunSummary, results_table
 
 MAX_PRINTED_REJECTS = 5
+HUB_ABOVE = 30  # robots; beyond this the coordinator is the run's zenoh router (docs/runtime.md)
 _T0 = time.monotonic()
 
 
@@ -44,6 +45,10 @@ def add_arguments(p) -> None:
                         "(repeatable; docs/own-robot.md)")
     p.add_argument("--log-dir", default=None, type=folder,
                    help="folder for the children's logs (default: runs/logs/<scenario> under the current directory)")
+    p.add_argument("--hub", action="store_true",
+                   help="the coordinator routes every message and the children are its zenoh clients "
+                        "(one link each instead of a full mesh of peers; the default past 30 robots, "
+                        "and what --secure does)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
 
@@ -209,7 +214,7 @@ def _child_bus_args(opts: BusOptions) -> list[str]:
 
     Secured, they are clients of the coordinator's router, each with its own credential,
     and listen on nothing (a listening peer would take links without a password)."""
-    mode = "client" if opts.secure is not None else opts.mode
+    mode = "client" if opts.secure is not None or opts.mode == "router" else opts.mode
     child = BusOptions(connect=_child_connect(opts), config_file=opts.config_file, mode=mode,
                        scouting=opts.scouting, namespace=opts.namespace, secure=opts.secure)
     args = child.child_args()
@@ -321,6 +326,8 @@ def run(args) -> int:
     opts = BusOptions.from_args(args)
     if not args.attach and not opts.listen:
         opts.listen = [DEFAULT_ENDPOINT]
+    if not args.attach and (args.hub or sc.robots.count > HUB_ABOVE):
+        opts.mode = "router"  # a full mesh of N peers is N^2/2 links: past HUB_ABOVE robots, one hub
     secure_set, fresh_set = _secure(opts, sc, args.attach) if opts.secure is not None else (None, False)
     record = sc.recorder.enabled
     record_path = Path(args.record or f"runs/{sc.name}.mcap")
