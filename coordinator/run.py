@@ -27,6 +27,7 @@ from protocol.messages import CameraPoses, Clock, Control, Event, State, Truth, 
 from recorder.summary import RunSummary, results_table
 
 MAX_PRINTED_REJECTS = 5
+WORLD_KINDS = ("robot_failed", "robot_rejoined", "run_aborted", "run_complete")  # trusted from the world's key only
 HUB_ABOVE = 30  # robots; beyond this the coordinator is the run's zenoh router (docs/runtime.md)
 _T0 = time.monotonic()
 
@@ -91,7 +92,7 @@ class Coordinator:
         k = node.keys
         self._queryable = node.session.declare_queryable(k.config, self.on_query)
         self._clock_sub = node.session.declare_subscriber(k.clock, zenoh.handlers.RingChannel(1))
-        node.subscribe(k.events, Event, self.on_event, limits=self.limits)
+        node.subscribe(k.events_all, Event, self.on_event, limits=self.limits)
         node.subscribe(k.summary, WorldSummary, self.on_world_summary, limits=self.limits)
         if live_summary:
             self._types = {k.truth: Truth, k.camera: CameraPoses}
@@ -165,6 +166,9 @@ class Coordinator:
                     self.summary.on_status(rid, msg.status())
 
     def on_event(self, msg: Event, key: str) -> None:
+        if msg.kind in WORLD_KINDS and key != self.node.keys.event("world"):
+            self.node.reject(key, f"`{msg.kind}` is the world's to say, not {self.node.keys.relative(key)}'s")
+            return
         if msg.kind == "robot_failed" and self.stopping:
             return  # robots leaving after our stop are not failures
         with self.lock:

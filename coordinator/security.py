@@ -53,14 +53,14 @@ def grants(robots: int, topology: str = "ring") -> dict[str, Grant]:
     """The access-control table by identity: the contract's publishers and subscribers."""
     out = {
         # the coordinator is trusted: it may watch everything, and alone controls the run
-        "coordinator": Grant(publish=("sim/control", "events"), subscribe=("**",),
+        "coordinator": Grant(publish=("sim/control", "events/coordinator/0"), subscribe=("**",),
                              tokens=("alive/coordinator/0", "ready/coordinator/0"), watch=("**",),
                              serve=("config",)),
         "world": Grant(publish=("world/truth", "world/summary", "sim/clock", "camera/poses",
-                                "robot/*/sensors", "events"),
+                                "robot/*/sensors", "events/world/0"),
                        subscribe=("robot/*/state", "sim/control"),
                        tokens=("alive/world/0", "ready/world/0"), watch=("alive/**",), query=("config",)),
-        "recorder": Grant(publish=("events",), subscribe=("**",),
+        "recorder": Grant(publish=("events/recorder/0",), subscribe=("**",),
                           tokens=("alive/recorder/0", "ready/recorder/0"), watch=("alive/**",),
                           query=("config",)),
         "observer": Grant(subscribe=("**",), watch=("**",), query=("config",)),
@@ -69,7 +69,7 @@ def grants(robots: int, topology: str = "ring") -> dict[str, Grant]:
         nid = _neighbour(topology, robots, rid)
         subscribe = (f"robot/{rid}/sensors", "sim/control") + ((f"robot/{nid}/state",) if nid else ())
         out[identity_of("robot", rid)] = Grant(
-            publish=(f"robot/{rid}/state", "events"), subscribe=subscribe,
+            publish=(f"robot/{rid}/state", f"events/robot/{rid}"), subscribe=subscribe,
             tokens=(f"alive/robot/{rid}", f"ready/robot/{rid}"), watch=("alive/**",), query=("config",))
     return out
 

@@ -305,7 +305,7 @@ class Node:
         self.source = f"{role}/{rid}" if role == "robot" else role
         self.session = zenoh.open(opts.zenoh_config(identity_of(role, rid)))
         self._declared: list = []
-        self._events_pub = self.session.declare_publisher(self.keys.events)
+        self._events_pub = self.session.declare_publisher(self.keys.event(role, rid))
         self.rejected = 0
         self.rejected_by_key: dict[str, int] = {}
         self._lock = threading.Lock()

@@ -69,8 +69,11 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("camera/poses", m.CameraPoses, "world", "recorder, tools", "camera rate (30 Hz)",
             "Noisy overhead-camera poses of every robot. In v2 robots get their own fix in their "
             "sensors instead."),
+    Channel("events/{role}/{id}", m.Event, "the process {role}/{id} (its own key only)", "coordinator, recorder",
+            "rare", "Faults, failures, rejected input, start and end of the run. v2: one key per process, "
+            "so the key says who speaks (and under `--secure` nobody can speak for another).", versions=(2,)),
     Channel("events", m.Event, "anyone", "coordinator, recorder", "rare",
-            "Faults, failures, rejected input, start and end of the run."),
+            "v1 only: every process's events on one key (now `events/{role}/{id}`).", versions=(1,)),
     Channel("alive/{role}/{id}", None, "every process (liveliness token)", "everyone", "while alive",
             "role is world, robot, recorder, coordinator; id 0 except for robots."),
     Channel("ready/{role}/{id}", None, "every process (liveliness token)", "coordinator", "from start-up",
@@ -105,7 +108,8 @@ class Keys:
         self.clock = k("sim/clock")
         self.control = k("sim/control")
         self.config = k("config")
-        self.events = k("events")
+        self.events = k("events")  # v1's single key; v2 processes publish on `event(role, id)`
+        self.events_all = f"{self.ns}/events/**"  # every process's events (v2), and v1's key too
         self.truth = k("world/truth")
         self.summary = k("world/summary")
         self.camera = k("camera/poses")
@@ -131,6 +135,14 @@ class Keys:
 
     def status(self, rid: int | str) -> str:
         return self.key("robot/{id}/status", rid)
+
+    def event(self, role: str, rid: int | str = 0) -> str:
+        """The events key of one process (v2)."""
+        return f"{self.ns}/events/{role}/{rid}"
+
+    def is_events(self, key: str) -> bool:
+        """Whether `key` carries events (v1's `NS/events` or v2's `NS/events/{role}/{id}`)."""
+        return key == self.events or key.startswith(self.events + "/")
 
     def alive(self, role: str, rid: int | str = 0) -> str:
         return f"{self.ns}/alive/{role}/{rid}"

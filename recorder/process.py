@@ -179,7 +179,7 @@ class Recorder:
         with self.writer.lock:
             ev = Event(t=self.sim_time, source=source, level=level, kind=kind, message=message)
             data = codec.encode(ev)
-            self.writer.write(self.keys.events, self.ns_time(self.sim_time), time.time_ns(), data,
+            self.writer.write(self.keys.event("recorder"), self.ns_time(self.sim_time), time.time_ns(), data,
                               schema_name(Event), message_schema(Event))
             return data
 

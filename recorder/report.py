@@ -236,14 +236,15 @@ def load_run(path: str | Path) -> RunData:
     # one pass over the file: decode into memory, in file order
     decoded: list[tuple[str, int, object]] = []
     rejected = 0
-    for topic, _log, _pub, payload in reader.iter_messages(p, [truth_topic, camera_topic, events_topic,
+    events_glob = f"{keys.events}/*/*"  # v2: one events key per process
+    for topic, _log, _pub, payload in reader.iter_messages(p, [truth_topic, camera_topic, events_topic, events_glob,
                                                                 pose_glob, status_glob, state_glob]):
         try:
             if topic == truth_topic:
                 decoded.append(("truth", 0, codec.decode(payload, Truth)))
             elif topic == camera_topic:
                 decoded.append(("camera", 0, codec.decode(payload, CameraPoses)))
-            elif topic == events_topic:
+            elif keys.is_events(topic):
                 decoded.append(("event", 0, codec.decode(payload, Event)))
             else:
                 rid = Keys.robot_id(topic)

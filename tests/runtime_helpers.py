@@ -10,6 +10,7 @@ from pathlib import Path
 from mcap.reader import make_reader
 
 from coordinator.harness import processes_with, run_command
+from protocol.keys import Keys
 from tests.conftest import ROOT, free_port, wait_for, wait_liveliness  # noqa: F401 (re-exported)
 
 
@@ -76,4 +77,8 @@ def read_mcap(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:
 
 
 def events(topics: dict, ns: str) -> list[dict]:
-    return [json.loads(p) for _, _, p in topics.get(f"{ns}/events", [])]
+    """Every process's events (v2: one key per process), in file order."""
+    keys = Keys(ns)
+    merged = sorted(((pt, p) for topic, msgs in topics.items() if keys.is_events(topic) for _, pt, p in msgs),
+                    key=lambda x: x[0])
+    return [json.loads(p) for _, p in merged]

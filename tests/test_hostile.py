@@ -19,7 +19,7 @@ from tests.runtime_helpers import Run, events, read_mcap, wait_for
 pytestmark = pytest.mark.integration
 
 KEYS = ["robot/1/state", "robot/2/state", "robot/3/state", "robot/2/sensors", "robot/1/sensors",
-        "world/truth", "world/summary", "camera/poses", "sim/clock", "sim/control", "events",
+        "world/truth", "world/summary", "camera/poses", "sim/clock", "sim/control", "events", "events/robot/1",
         "robot/99/state", "robot/x/state", "robot/2/cmd", "robot/2/pose"]
 
 
@@ -49,6 +49,8 @@ def fuzz_payloads(rng: random.Random, step_now: int, steps: int) -> list[bytes]:
         json.dumps({"t": 1e308, "source": "x", "level": "error", "kind": "robot_failed", "message": "m",
                     "robot": 2}).encode(),
         json.dumps({"command": "explode", "t": 0.0}).encode(),
+        # well-formed, but only the world may say it: from any other key it is rejected
+        json.dumps({"t": 0.5, "source": "world", "level": "error", "kind": "run_aborted", "message": "m"}).encode(),
         json.dumps({"step": wrong, "t": wrong * 0.01, "robots": [{"id": 77, "x": 0, "y": 0, "phi": 0, "v": 0,
                                                                    "omega": 0, "wheels": []}]}).encode(),
         b"x" * rng.randint(10_000, 200_000),

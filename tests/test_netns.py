@@ -16,7 +16,7 @@ import zenoh
 
 from protocol.bus import BusOptions
 from tests.conftest import ROOT, free_port, wait_liveliness
-from tests.runtime_helpers import read_mcap
+from tests.runtime_helpers import events, read_mcap
 
 pytestmark = pytest.mark.integration
 
@@ -112,7 +112,7 @@ def test_robot_behind_a_cut_link_is_failed_alone_and_rejoins(tmp_path, mode, set
         assert code == 1, out  # robot 2 failed during the run: said by the exit status
         for name in ("world", "recorder", "robot1", "robot2", "robot3"):
             procs[name].wait(timeout=20)
-        evs = [json.loads(p) for _, _, p in read_mcap(mcap).get(f"{ns}/events", [])]
+        evs = events(read_mcap(mcap), ns)
         assert {e["robot"] for e in evs if e["kind"] == "robot_failed"} == {2}, [e["message"] for e in evs]
         assert any(e["kind"] == "robot_rejoined" and e["robot"] == 2 for e in evs), [e["message"] for e in evs]
     finally:

@@ -87,12 +87,13 @@ def test_record_end_to_end(bus, tmp_path):
     s = reader.summary(out)
     assert not s.truncated
     for key, items in sent.items():
-        extra = 1 if key == "platoon/events" else 0  # + the recorder's own "rejected_messages" summary
-        assert s.count(key) == len(items) + extra, key
+        assert s.count(key) == len(items), key
         got = [(d, log_ns) for _, log_ns, _, d in reader.iter_messages(out, [key])]
         assert got[:len(items)] == [(d, round(t * 1e9)) for d, t in items], key
         assert s.channel(key).schema_name.startswith("platoon.")
     assert s.rejected_count == 3
+    own = [json.loads(d) for _, _, _, d in reader.iter_messages(out, ["platoon/events/recorder/0"])]
+    assert [e["kind"] for e in own] == ["rejected_messages"]  # the recorder's own summary, on its own key
     rejected = [json.loads(d) for _, _, _, d in reader.iter_messages(out, ["platoon/_rejected"])]
     assert [r["key"] for r in rejected] == ["platoon/robot/1/pose", "platoon/robot/1/cmd", "platoon/robot/1/cmd"]
     assert "NaN" in rejected[1]["payload"] and "1e999" in rejected[2]["payload"]
@@ -103,8 +104,7 @@ def test_record_end_to_end(bus, tmp_path):
     robot = [(x["role"], x["id"], x["alive"]) for x in live if x["role"] == "robot"]
     assert robot == [("robot", "1", True), ("robot", "1", False)]
     assert any(x["role"] == "recorder" and x["alive"] for x in live)
-    summary_events = [json.loads(d) for _, _, _, d in reader.iter_messages(out, ["platoon/events"])]
-    assert summary_events[-1]["kind"] == "rejected_messages" and summary_events[-1]["source"] == "recorder"
+    assert own[-1]["source"] == "recorder"
     md = reader.read_metadata(out)
     assert md["recording"]["namespace"] == "platoon"
     assert reader.read_scenario(out) is None

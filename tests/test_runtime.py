@@ -39,7 +39,7 @@ def test_platoon_runs_as_separate_processes_and_records_every_channel(tmp_path):
     assert summary["complete"] and summary["published"]["world/truth"] == steps + 1
     # 30 Hz camera over 2 s: frames 0..60
     assert 58 <= len(topics[f"{ns}/camera/poses"]) <= 61
-    assert {f"{ns}/sim/control", f"{ns}/events"} <= set(topics)
+    assert {f"{ns}/sim/control", f"{ns}/events/world/0"} <= set(topics)  # events: one key per process
     # log_time is simulation time
     last_clock = json.loads(topics[f"{ns}/sim/clock"][-1][2])
     assert topics[f"{ns}/sim/clock"][-1][0] == round(last_clock["t"] * 1e9)
@@ -102,7 +102,7 @@ def test_sigkill_of_a_robot_is_detected_reported_and_the_run_completes(tmp_path)
     failed = [e for e in evs if e["kind"] == "robot_failed" and e["robot"] == 2]
     assert failed, evs
     # detection time: the failure event reached the recorder within 1 s of the kill
-    detected = min(pt for _, pt, p in topics[f"{run.namespace}/events"]
+    detected = min(pt for _, pt, p in topics[f"{run.namespace}/events/world/0"]
                    if json.loads(p)["kind"] == "robot_failed")
     assert (detected - killed_at) / 1e9 < 1.0
     # after the failure the world brakes robot 2 as a motor driver would: 2 s later it stands still
