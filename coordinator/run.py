@@ -23,11 +23,10 @@ from protocol import codec, scenario as scenario_mod
 from protocol.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
 from protocol.faults import FaultSchedule
 from protocol.limits import RunLimits
-from protocol.messages import CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
+from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
 from recorder.summary import RunSummary, results_table
 
 MAX_PRINTED_REJECTS = 5
-WORLD_KINDS = ("robot_failed", "robot_rejoined", "run_aborted", "run_complete")  # trusted from the world's key only
 HUB_ABOVE = 30  # robots; beyond this the coordinator is the run's zenoh router (docs/runtime.md)
 _T0 = time.monotonic()
 
@@ -166,7 +165,7 @@ class Coordinator:
                     self.summary.on_status(rid, msg.status())
 
     def on_event(self, msg: Event, key: str) -> None:
-        if msg.kind in WORLD_KINDS and key != self.node.keys.event("world"):
+        if msg.kind in WORLD_EVENT_KINDS and key != self.node.keys.event("world"):
             self.node.reject(key, f"`{msg.kind}` is the world's to say, not {self.node.keys.relative(key)}'s")
             return
         if msg.kind == "robot_failed" and self.stopping:

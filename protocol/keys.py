@@ -6,6 +6,7 @@ docs/contract.md are all derived from it; shells build keys through `Keys`, neve
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 from protocol import messages as m
@@ -28,8 +29,8 @@ class Channel:
 
     @property
     def glob(self) -> str:
-        """The pattern with `{id}` as one wildcard segment (zenoh and matching)."""
-        return self.pattern.replace("{id}", "*")
+        """The pattern with each `{...}` (`{id}`, `{role}`) as one wildcard segment."""
+        return re.sub(r"\{[a-z]+\}", "*", self.pattern)
 
     @property
     def current(self) -> bool:

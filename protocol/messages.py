@@ -216,6 +216,10 @@ class Event(Message):
     counts: dict[str, int] = {}  # v2: numbers behind the text (e.g. rejected messages per key)
 
 
+#: event kinds only the world may say (taken from `events/world/0` alone, in v2)
+WORLD_EVENT_KINDS = ("robot_failed", "robot_rejoined", "run_aborted", "run_complete")
+
+
 class WorldSummary(Message):
     """v2: published once by the world when it stops: what it did, for the end-of-run report."""
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from protocol import codec
 from protocol.keys import Keys
-from protocol.messages import CameraPoses, Event, Pose, State, Status, Truth
+from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Event, Pose, State, Status, Truth
 from protocol.scenario import Scenario, ScenarioError, from_json
 from recorder import integrity, reader
 from recorder.reader import RecordingError
@@ -245,7 +245,11 @@ def load_run(path: str | Path) -> RunData:
             elif topic == camera_topic:
                 decoded.append(("camera", 0, codec.decode(payload, CameraPoses)))
             elif keys.is_events(topic):
-                decoded.append(("event", 0, codec.decode(payload, Event)))
+                ev = codec.decode(payload, Event)
+                if ev.kind in WORLD_EVENT_KINDS and topic not in (keys.event("world"), keys.events):
+                    rejected += 1  # a failure or an abort claimed by someone else than the world
+                    continue
+                decoded.append(("event", 0, ev))
             else:
                 rid = Keys.robot_id(topic)
                 if rid is None:
