@@ -37,11 +37,26 @@ class Completeness:
         elif isinstance(msg, Sensors):
             self.received["robot/{id}/sensors"] += 1
 
-    def report(self, summary: WorldSummary | None) -> dict:
-        """{"missing": {channel: n}, "missing_total", "world_summary", "complete", ...}."""
+    def report(self, summary: WorldSummary | None, wanted=None, robots: int | None = None) -> dict:
+        """{"missing": {channel: n}, "missing_total", "world_summary", "complete", ...}.
+
+        `wanted(key)` (a recorder told to record only some channels): only those channels
+        are counted. The world counts `robot/{id}/sensors` over all robots, so that family
+        is counted only when every robot's sensors were recorded (robots 1..`robots`, or
+        the robots seen); "not_counted" lists what could not be checked."""
         missing: dict[str, int] = {}
+        not_counted: list[str] = []
+        ids = range(1, robots + 1) if robots else sorted(self.state_seqs) or [1]
         if summary is not None:
             for name in WORLD_CHANNELS:
+                if wanted is not None:
+                    keys = [self.keys.key(name, rid) for rid in ids] if "{id}" in name else [self.keys.key(name)]
+                    hits = [wanted(k) for k in keys]
+                    if not any(hits):
+                        continue
+                    if not all(hits):
+                        not_counted.append(self.keys.key(name))
+                        continue
                 lost = summary.published.get(name, 0) - self.received[name]
                 if lost > 0:
                     missing[self.keys.key(name)] = lost
@@ -55,7 +70,8 @@ class Completeness:
             if lost > 0:
                 missing[self.keys.state(rid)] = lost
         total = sum(missing.values())
-        return {"missing": missing, "missing_total": total, "world_summary": summary is not None,
+        out = {"not_counted": not_counted} if not_counted else {}
+        return out | {"missing": missing, "missing_total": total, "world_summary": summary is not None,
                 "run_complete": bool(summary and summary.complete),
                 "deadline_misses": summary.deadline_misses if summary else None,
                 "complete": bool(summary and summary.complete and total == 0)}

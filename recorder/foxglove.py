@@ -232,6 +232,10 @@ class Derived(NamedTuple):
 _enc = msgspec.json.Encoder()
 
 
+#: The wire types the derived channels are made from.
+DERIVED_FROM = (Truth, Pose, State, CameraPoses)
+
+
 class FoxgloveDeriver:
     """Turns valid wire messages into Foxglove messages. Not thread-safe (call under a lock)."""
 

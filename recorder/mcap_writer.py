@@ -1,4 +1,5 @@
-"""A thread-safe MCAP writer for recordings: JSON channels, zstd chunks, periodic flushes.
+"""A thread-safe MCAP writer for recordings: JSON channels, zstd/lz4/no compression,
+periodic flushes, and optionally a recording split into several files (`SplitWriter`).
 
 Chunks are closed and written out at least every `flush_interval` seconds of wall time
 (even when small), so a recorder killed with SIGKILL leaves a file whose every complete
@@ -18,6 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+
+#: `--compression` names -> MCAP chunk compression.
+COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 from protocol import codec
 
@@ -120,8 +124,7 @@ class RecordingWriter:
         self.path = Path(path)
         self.lock = threading.RLock()
         self._file = open(self.path, "wb")
-        kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=kinds[compression])
+        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=COMPRESSIONS[compression])
         self._mcap.start(profile="", library=LIBRARY)
         self._file.flush()
         self._schemas: dict[tuple[str, bytes], int] = {}
@@ -232,8 +235,126 @@ class RecordingWriter:
     def closed(self) -> bool:
         return self._closed
 
+    @property
+    def size(self) -> int:
+        """Bytes written to the file so far (closed chunks; the open chunk is still in memory)."""
+        with self.lock:
+            return self._file.tell() if not self._closed else self.path.stat().st_size
+
     def __enter__(self) -> "RecordingWriter":
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def part_path(path: str | Path, index: int) -> Path:
+    """`run.mcap`, part 3 -> `run-0003.mcap` (parts count from 1)."""
+    path = Path(path)
+    suffix = path.suffix or ".mcap"
+    return path.with_name(f"{path.stem if path.suffix else path.name}-{index:04d}{suffix}")
+
+
+class SplitWriter:
+    """A recording in parts `FILE-0001.mcap`, `FILE-0002.mcap`, ...: a new part starts at the
+    first message whose log time is `duration_ns` or more after the part's first, or once
+    the part's file has reached `max_bytes`. Every part is a complete, indexed MCAP file
+    with every metadata record added so far (`recording`, `scenario`; metadata added later,
+    such as `completeness`, goes into the part open at the time, i.e. the last one).
+
+    Same interface as `RecordingWriter` as far as the recorder uses it; `counts` and
+    `message_count` are over all parts. A message is never cut in two: the part it starts
+    is complete, so a part can exceed `max_bytes` by the chunk that crossed the line.
+    """
+
+    def __init__(self, path: str | Path, flush_interval: float = 1.0, compression: str = "zstd",
+                 duration_ns: int | None = None, max_bytes: int | None = None, chunk_size: int = 1 << 20):
+        self.base = Path(path)
+        self.lock = threading.RLock()
+        self.duration_ns = duration_ns
+        self.max_bytes = max_bytes
+        self.compression = compression
+        # a part closes on a whole chunk: keep chunks small against the size limit
+        self.chunk_size = min(chunk_size, max(16 << 10, max_bytes // 8)) if max_bytes else chunk_size
+        self._flush_interval = float(flush_interval)
+        self._metadata: list[tuple[str, dict[str, str]]] = []
+        self._topics: set[str] = set()
+        self.counts: dict[str, int] = {}
+        self.message_count = 0
+        self.paths: list[Path] = []
+        self._part_start: int | None = None
+        self._closed = False
+        self._current = self._open_part()
+
+    @property
+    def path(self) -> Path:
+        return self._current.path
+
+    @property
+    def flush_interval(self) -> float:
+        return self._flush_interval
+
+    @flush_interval.setter
+    def flush_interval(self, value: float) -> None:
+        self._flush_interval = float(value)
+        self._current.flush_interval = float(value)
+
+    def _open_part(self) -> RecordingWriter:
+        path = part_path(self.base, len(self.paths) + 1)
+        w = RecordingWriter(path, flush_interval=self._flush_interval, chunk_size=self.chunk_size,
+                            compression=self.compression)
+        self.paths.append(path)
+        for name, data in self._metadata:
+            w.add_metadata(name, data)
+        self._part_start = None
+        return w
+
+    def _rotate_if_due(self, log_time: int) -> None:
+        w = self._current
+        if not w.message_count:
+            return
+        late = self.duration_ns is not None and self._part_start is not None \
+            and log_time - self._part_start >= self.duration_ns
+        full = self.max_bytes is not None and w.size >= self.max_bytes
+        if late or full:
+            w.close()
+            self._current = self._open_part()
+
+    def has_channel(self, topic: str) -> bool:
+        return topic in self._topics
+
+    def write(self, topic: str, log_time: int, publish_time: int, data: bytes,
+              schema_name: str = "", schema: dict | bytes | None = None) -> None:
+        with self.lock:
+            if self._closed:
+                return
+            self._rotate_if_due(log_time)
+            if self._part_start is None:
+                self._part_start = max(0, int(log_time))
+            self._current.write(topic, log_time, publish_time, data, schema_name, schema)
+            self._topics.add(topic)
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+            self.message_count += 1
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        with self.lock:
+            if self._closed:
+                return
+            data = {str(k): str(v) for k, v in data.items()}
+            self._metadata.append((name, data))
+            self._current.add_metadata(name, data)
+
+    def flush(self) -> None:
+        with self.lock:
+            self._current.flush()
+
+    def close(self) -> None:
+        with self.lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._current.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed

@@ -30,9 +30,11 @@ from protocol.limits import RunLimits
 from protocol.messages import Control, Event, Message, WorldSummary
 from protocol.shell import watch_coordinator
 from recorder.completeness import Completeness
-from recorder.foxglove import FoxgloveDeriver
-from recorder.mcap_writer import (LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA, REJECTED_SCHEMA,
-                                  REJECTED_SUFFIX, RecordingWriter, message_schema, schema_name)
+from recorder.foxglove import DERIVED_FROM, FoxgloveDeriver
+from recorder.mcap_writer import (COMPRESSIONS, LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA,
+                                  REJECTED_SCHEMA, REJECTED_SUFFIX, RecordingWriter, SplitWriter, message_schema,
+                                  schema_name)
+from recorder.replay_source import channel_matcher
 
 STOP_GRACE = 0.5  # wall seconds to wait for stragglers after the world's summary and a `stop`
 STOP_WAIT = 5.0  # wall seconds to wait after a `stop` when the world's summary never comes
@@ -63,9 +65,14 @@ class Recorder:
     run, so a forged `t = 1e308` can neither crash the recorder nor move its clock.
     """
 
-    def __init__(self, writer: RecordingWriter, keys: Keys, foxglove: bool = True):
+    def __init__(self, writer: RecordingWriter, keys: Keys, foxglove: bool = True,
+                 topics: list[str] | None = None, exclude: list[str] | None = None):
         self.writer = writer
         self.keys = keys
+        self.topics, self.exclude = list(topics or []), list(exclude or [])
+        self._match = channel_matcher(self.topics, self.exclude) if (self.topics or self.exclude) else None
+        self._wanted: dict[str, bool] = {}
+        self.filtered = 0  # messages received on channels not asked for
         self.deriver = FoxgloveDeriver(keys) if foxglove else None
         self.limits: RunLimits | None = None
         self.completeness = Completeness(keys)
@@ -94,6 +101,22 @@ class Recorder:
             kind = self._types[key] = message_type_for(self.keys, key)
             return kind
 
+    def wanted(self, topic: str) -> bool:
+        """Is `topic` to be written (`--topics` / `--exclude`, as in replay)? Cached per topic."""
+        if self._match is None:
+            return True
+        try:
+            return self._wanted[topic]
+        except KeyError:
+            ok = self._wanted[topic] = self._match(topic, self.keys.ns)
+            return ok
+
+    def _needed(self, kind) -> bool:
+        """A message on a channel not asked for is still decoded when the recorder needs it:
+        the stop and the world's summary (to know when to finish and what was published),
+        and the sources of the derived Foxglove channels."""
+        return kind in (Control, WorldSummary) or (self.deriver is not None and kind in DERIVED_FROM)
+
     def on_batch(self, batch: list[tuple[str, bytes, int]]) -> None:
         with self.writer.lock:
             for key, data, wall_ns in batch:
@@ -107,6 +130,11 @@ class Recorder:
         w = self.writer
         with w.lock:
             kind = self._kind(key)
+            keep = self.wanted(key)
+            if not keep:
+                self.filtered += 1
+                if kind is None or not self._needed(kind):
+                    return
             if kind is not None and self.limits is not None:
                 rid = Keys.robot_id(key)
                 if rid is not None and not 1 <= rid <= self.limits.robots:
@@ -126,11 +154,13 @@ class Recorder:
                 if t is not None:
                     self.sim_time = float(t)
                 log_ns = self.ns_time(self.sim_time)
-                w.write(key, log_ns, wall_ns, data, schema_name(kind), message_schema(kind))
-                self.completeness.on_message(key, msg)
+                if keep:
+                    w.write(key, log_ns, wall_ns, data, schema_name(kind), message_schema(kind))
+                    self.completeness.on_message(key, msg)
                 if self.deriver is not None:
                     for d in self.deriver.derive(key, msg):
-                        w.write(d.topic, log_ns, wall_ns, d.data, d.schema_name, d.schema)
+                        if self.wanted(d.topic):
+                            w.write(d.topic, log_ns, wall_ns, d.data, d.schema_name, d.schema)
                 if isinstance(msg, WorldSummary):
                     self.world_summary = msg
                     self.summary_at = time.monotonic()
@@ -153,6 +183,8 @@ class Recorder:
             w.write(key, log_ns, wall_ns, data, "json", PERMISSIVE_SCHEMA)
 
     def _reject(self, key: str, reason: str, data: bytes, wall_ns: int) -> None:
+        if not self.wanted(key):  # a bad message on a channel not asked for: not ours to count
+            return
         self.rejected += 1
         counted = key if key in self.rejected_by_key or len(self.rejected_by_key) < MAX_REJECT_KEYS \
             else f"{self.keys.ns}/(other keys)"
@@ -161,11 +193,14 @@ class Recorder:
         if len(data) > MAX_REJECTED_PAYLOAD:
             text += f"... ({len(data)} bytes in all)"
         record = {"key": key, "reason": reason, "payload": text}
-        self.writer.write(self.rejected_topic, self.ns_time(self.sim_time), wall_ns, _enc.encode(record),
-                          "platoon.Rejected", REJECTED_SCHEMA)
+        if self.wanted(self.rejected_topic):
+            self.writer.write(self.rejected_topic, self.ns_time(self.sim_time), wall_ns, _enc.encode(record),
+                              "platoon.Rejected", REJECTED_SCHEMA)
 
     def on_liveliness(self, key: str, alive: bool, wall_ns: int | None = None) -> None:
         wall_ns = time.time_ns() if wall_ns is None else wall_ns
+        if not self.wanted(self.liveliness_topic):
+            return
         rel = self.keys.relative(key).split("/")
         role = rel[1] if len(rel) > 1 else ""
         rid = "/".join(rel[2:]) if len(rel) > 2 else ""
@@ -175,11 +210,13 @@ class Recorder:
                               "platoon.Liveliness", LIVELINESS_SCHEMA)
 
     def write_event(self, source: str, level: str, kind: str, message: str) -> bytes:
-        """Write an Event of the recorder's own straight into the file; returns its payload."""
+        """Write an Event of the recorder's own into the file (when NS/events is recorded);
+        returns its payload."""
         with self.writer.lock:
             ev = Event(t=self.sim_time, source=source, level=level, kind=kind, message=message)
             data = codec.encode(ev)
-            self.writer.write(self.keys.events, self.ns_time(self.sim_time), time.time_ns(), data,
+            if self.wanted(self.keys.events):
+                self.writer.write(self.keys.events, self.ns_time(self.sim_time), time.time_ns(), data,
                               schema_name(Event), message_schema(Event))
             return data
 
@@ -195,7 +232,12 @@ class Recorder:
 
     def finish(self, source: str) -> dict:
         """Write what is missing (per channel) and the rejected totals into the file."""
-        report = self.completeness.report(self.world_summary)
+        robots = self.limits.robots if self.limits is not None else None
+        report = self.completeness.report(self.world_summary, wanted=self.wanted if self._match else None,
+                                          robots=robots)
+        if self._match is not None:
+            report["topics"], report["exclude"] = self.topics, self.exclude
+            report["filtered"] = self.filtered
         report["rejected"] = self.rejected
         report["rejected_by_key"] = dict(self.rejected_by_key)
         self.writer.add_metadata("completeness", {k: json.dumps(v) for k, v in report.items()})
@@ -209,18 +251,26 @@ class RecorderProcess:
     """Zenoh wiring of a `Recorder`: subscriptions, token, config, shutdown."""
 
     def __init__(self, opts: BusOptions, out: Path, flush_interval: float | None = None,
-                 foxglove: bool = True, log=print):
+                 foxglove: bool = True, log=print, topics: list[str] | None = None,
+                 exclude: list[str] | None = None, compression: str = "zstd",
+                 split_duration: float | None = None, split_size: float | None = None):
         self.opts = opts
         self.out = out
         self.log = log
         self.flush_override = flush_interval
-        self.writer = RecordingWriter(out, flush_interval=flush_interval if flush_interval else 1.0)
+        interval = flush_interval if flush_interval else 1.0
+        if split_duration or split_size:
+            self.writer = SplitWriter(out, flush_interval=interval, compression=compression,
+                                      duration_ns=int(round(split_duration * 1e9)) if split_duration else None,
+                                      max_bytes=int(split_size * 1e6) if split_size else None)
+        else:
+            self.writer = RecordingWriter(out, flush_interval=interval, compression=compression)
         try:
             self.node = Node(opts, "recorder")
         except BaseException:
             self.writer.close()
             raise
-        self.recorder = Recorder(self.writer, self.node.keys, foxglove=foxglove)
+        self.recorder = Recorder(self.writer, self.node.keys, foxglove=foxglove, topics=topics, exclude=exclude)
         self._live_sub = None
         self._sub = None
         self._started_wall = datetime.now(timezone.utc)
@@ -316,6 +366,18 @@ def _expected_from_config(data: bytes) -> list[str]:
         return []
 
 
+def _positive_float(flag: str):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be a number, got {text!r}") from None
+        if not 0 < value < 1e9:
+            raise argparse.ArgumentTypeError(f"{flag} must be > 0, got {text!r}")
+        return value
+    return parse
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of `platoon record` (the zenoh options are added by the CLI)."""
     parser.add_argument("--out", "-o", required=True, metavar="FILE", help="MCAP file to write")
@@ -328,6 +390,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="wall seconds between chunk flushes (default: the scenario's "
                              "recorder.flush_interval, else 1)")
     parser.add_argument("--no-foxglove", action="store_true", help="do not write the derived /foxglove/* channels")
+    parser.add_argument("--topics", action="append", default=None, metavar="PATTERN",
+                        help="record only channels matching this glob, on the full key or the part after the "
+                             "namespace (repeatable), e.g. 'robot/*/state' or '/foxglove/*'")
+    parser.add_argument("--exclude", action="append", default=None, metavar="PATTERN",
+                        help="do not record channels matching this glob (repeatable; wins over --topics)")
+    parser.add_argument("--compression", choices=sorted(COMPRESSIONS), default="zstd",
+                        help="chunk compression (default zstd; lz4 is faster, none is largest)")
+    parser.add_argument("--split-duration", type=_positive_float("--split-duration"), default=None, metavar="S",
+                        help="start a new file FILE-0002.mcap, ... every S seconds of simulation time")
+    parser.add_argument("--split-size", type=_positive_float("--split-size"), default=None, metavar="MB",
+                        help="start a new file once the current one has reached MB megabytes (10^6 bytes)")
     parser.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
 
 
@@ -350,7 +423,9 @@ def run(args: argparse.Namespace) -> int:
     opts = BusOptions.from_args(args)
     try:
         proc = RecorderProcess(opts, out, flush_interval=args.flush_interval,
-                               foxglove=not getattr(args, "no_foxglove", False), log=log)
+                               foxglove=not getattr(args, "no_foxglove", False), log=log,
+                               topics=args.topics, exclude=args.exclude, compression=args.compression,
+                               split_duration=args.split_duration, split_size=args.split_size)
     except OSError as exc:
         print(f"error: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
@@ -361,7 +436,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         watch_coordinator(proc.node, stop, lambda text: log(f"recorder: {text}", file=sys.stderr))
         proc.start()
-        log(f"recorder: writing {out} (namespace {opts.namespace})")
+        split = isinstance(proc.writer, SplitWriter)
+        log(f"recorder: writing {proc.writer.path if split else out}{' and further parts' if split else ''} "
+            f"(namespace {opts.namespace}, {args.compression})")
         if not args.no_config:
             try:
                 data = proc.node.fetch_config(timeout=args.config_timeout, stop=stop)
@@ -380,7 +457,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         report = proc.finish()
     counts = proc.writer.counts
-    log(f"recorder: {proc.writer.message_count} messages on {len(counts)} channels -> {out}")
+    files = ", ".join(map(str, proc.writer.paths)) if isinstance(proc.writer, SplitWriter) else str(out)
+    log(f"recorder: {proc.writer.message_count} messages on {len(counts)} channels -> {files}")
+    if rec.filtered:
+        log(f"recorder: {rec.filtered} message(s) on channels not asked for (--topics/--exclude) left out")
     if rec.rejected:
         log(f"recorder: {rec.rejected} rejected message(s) on {rec.rejected_topic}", file=sys.stderr)
     else:
