@@ -30,6 +30,13 @@ MAX_PRINTED_REJECTS = 5
 _T0 = time.monotonic()
 
 
+def _foxglove_address(text: str) -> str:
+    """`--foxglove [HOST:]PORT`, checked here and passed on as written to the recorder."""
+    from recorder.live_view import parse_address
+    parse_address(text)
+    return text
+
+
 def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=None, help="random seed (surface texture, camera noise)")
     p.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
@@ -37,6 +44,9 @@ def add_arguments(p) -> None:
     p.add_argument("--record", default=None, metavar="FILE", type=out_file,
                    help="MCAP file to record to (default runs/<scenario>.mcap under the current directory)")
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
+    p.add_argument("--foxglove", type=_foxglove_address, default=None, metavar="[HOST:]PORT",
+                   help="serve the run live to Foxglove (WebSocket) on HOST:PORT, from the recorder "
+                        "(host default 127.0.0.1); needs the recorder, so not with --no-record or --attach")
     p.add_argument("--attach", action="store_true",
                    help="start no processes: wait for a world, robots and a recorder started elsewhere")
     p.add_argument("--external-robot", dest="external_robots", type=int, action="append", default=[], metavar="N",
@@ -317,6 +327,10 @@ def run(args) -> int:
     if args.no_record:
         overrides.append("recorder.enabled=false")
     sc = load_scenario(args.scenario, overrides, args.seed)
+    if args.foxglove and (args.attach or not sc.recorder.enabled):
+        raise UserError("--foxglove is served by the recorder: "
+                        + ("give it to the `platoon record` you start (--attach starts none)" if args.attach
+                           else "run with the recorder (drop --no-record / recorder.enabled=false)"))
     external = external_mod.check(args.external_robots, sc.robots.count, args.attach)
     opts = BusOptions.from_args(args)
     if not args.attach and not opts.listen:
@@ -342,7 +356,8 @@ def run(args) -> int:
             launcher = Launcher(_child_bus_args(opts), Path(args.log_dir or f"runs/logs/{sc.name}"))
             if record:
                 record_path.parent.mkdir(parents=True, exist_ok=True)
-                launcher.start("record", extra=["--out", str(record_path)])
+                live = ["--foxglove", args.foxglove] if args.foxglove else []
+                launcher.start("record", extra=["--out", str(record_path), *live])
             launcher.start("world")
             for rid in range(1, sc.robots.count + 1):
                 if rid not in external:
@@ -356,6 +371,11 @@ def run(args) -> int:
         if launcher is not None:  # relative defaults land under the current directory: say where
             console.print(f"{'recording ' + str(record_path.resolve()) + ', ' if record else ''}"
                           f"logs {launcher.log_dir.resolve()}/", highlight=False)
+            if args.foxglove:
+                from recorder.live_view import parse_address
+                host, port = parse_address(args.foxglove)
+                console.print(f"live view for Foxglove: ws://{host}:{port} (open it in Foxglove, "
+                              "docs/recording.md)", highlight=False)
         startup_timeout = external_mod.startup_timeout(external, sc.sim.startup_timeout)
         if external:
             console.print(external_mod.instructions(external, _child_connect(opts), opts.namespace, startup_timeout))

@@ -29,6 +29,7 @@ from protocol.keys import CONTRACT_VERSION, Keys
 from protocol.limits import RunLimits
 from protocol.messages import Control, Event, Message, WorldSummary
 from protocol.shell import watch_coordinator
+from recorder import live_view
 from recorder.completeness import Completeness
 from recorder.foxglove import DERIVED_FROM, FoxgloveDeriver
 from recorder.mcap_writer import (COMPRESSIONS, LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA,
@@ -253,7 +254,8 @@ class RecorderProcess:
     def __init__(self, opts: BusOptions, out: Path, flush_interval: float | None = None,
                  foxglove: bool = True, log=print, topics: list[str] | None = None,
                  exclude: list[str] | None = None, compression: str = "zstd",
-                 split_duration: float | None = None, split_size: float | None = None):
+                 split_duration: float | None = None, split_size: float | None = None,
+                 live: tuple[str, int] | None = None):
         self.opts = opts
         self.out = out
         self.log = log
@@ -265,10 +267,19 @@ class RecorderProcess:
                                       max_bytes=int(split_size * 1e6) if split_size else None)
         else:
             self.writer = RecordingWriter(out, flush_interval=interval, compression=compression)
+        self.view = None
+        if live is not None:  # the live view shows exactly what is written (docs/recording.md, Foxglove)
+            from recorder.live_view import LiveView, Tee
+            try:
+                self.view = LiveView(*live)
+            except BaseException:
+                self.writer.close()
+                raise
+            self.writer = Tee(self.writer, self.view)
         try:
             self.node = Node(opts, "recorder")
         except BaseException:
-            self.writer.close()
+            self.writer.close()  # (and the live view)
             raise
         self.recorder = Recorder(self.writer, self.node.keys, foxglove=foxglove, topics=topics, exclude=exclude)
         self._live_sub = None
@@ -401,6 +412,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="start a new file FILE-0002.mcap, ... every S seconds of simulation time")
     parser.add_argument("--split-size", type=_positive_float("--split-size"), default=None, metavar="MB",
                         help="start a new file once the current one has reached MB megabytes (10^6 bytes)")
+    live_view.add_argument(parser)
     parser.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
 
 
@@ -425,9 +437,15 @@ def run(args: argparse.Namespace) -> int:
         proc = RecorderProcess(opts, out, flush_interval=args.flush_interval,
                                foxglove=not getattr(args, "no_foxglove", False), log=log,
                                topics=args.topics, exclude=args.exclude, compression=args.compression,
-                               split_duration=args.split_duration, split_size=args.split_size)
+                               split_duration=args.split_duration, split_size=args.split_size,
+                               live=args.foxglove)
     except OSError as exc:
         print(f"error: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:  # the Foxglove server could not start (address in use, ...)
+        if args.foxglove is None:
+            raise
+        print(f"error: cannot serve Foxglove on {args.foxglove[0]}:{args.foxglove[1]}: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # zenoh could not open (bad endpoint, port in use)
         print(f"error: recorder cannot join the bus: {exc}", file=sys.stderr)
@@ -436,9 +454,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         watch_coordinator(proc.node, stop, lambda text: log(f"recorder: {text}", file=sys.stderr))
         proc.start()
-        split = isinstance(proc.writer, SplitWriter)
+        split = getattr(proc.writer, "paths", None) is not None  # a SplitWriter (perhaps inside a Tee)
         log(f"recorder: writing {proc.writer.path if split else out}{' and further parts' if split else ''} "
             f"(namespace {opts.namespace}, {args.compression})")
+        if proc.view is not None:
+            log(f"recorder: live view for Foxglove on {proc.view.url}")
         if not args.no_config:
             try:
                 data = proc.node.fetch_config(timeout=args.config_timeout, stop=stop)
@@ -457,7 +477,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         report = proc.finish()
     counts = proc.writer.counts
-    files = ", ".join(map(str, proc.writer.paths)) if isinstance(proc.writer, SplitWriter) else str(out)
+    paths = getattr(proc.writer, "paths", None)
+    files = ", ".join(map(str, paths)) if paths is not None else str(out)
     log(f"recorder: {proc.writer.message_count} messages on {len(counts)} channels -> {files}")
     if rec.filtered:
         log(f"recorder: {rec.filtered} message(s) on channels not asked for (--topics/--exclude) left out")

@@ -31,7 +31,7 @@ from protocol.argtypes import bounded
 from protocol import codec
 from protocol.bus import ENV_NAMESPACE, BusOptions, Node, StopFlag
 from protocol.messages import Clock
-from recorder import integrity
+from recorder import integrity, live_view
 from recorder import replay_control as control
 from recorder.playback import Timeline
 from recorder.reader import RecordingError, is_internal, iter_messages, summary
@@ -97,6 +97,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also replay /foxglove/* (as foxglove/*), NS/_rejected and NS/_liveliness")
     parser.add_argument("--wait", type=bounded(float, 0, 3600, "seconds"), default=1.0, metavar="S",
                         help="seconds to wait for a subscriber to appear before starting (default 1)")
+    live_view.add_argument(parser)
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary line")
     ns = parser._option_string_actions.get("--namespace")  # from add_bus_args
     if ns is not None:
@@ -319,7 +320,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: cannot join the bus: {exc}", file=sys.stderr)
         return 1
     pubs: list[zenoh.Publisher] = []
-    ahead = keyboard = None
+    ahead = keyboard = view = None
     sent = 0
     t_wall = time.monotonic()
     try:
@@ -327,6 +328,21 @@ def run(args: argparse.Namespace) -> int:
             pubs.append(node.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK))
         status_pub = node.publisher(control.status_key(ctl_ns))  # undeclared by node.close()
         clock_pub = node.publisher(f"{ctl_ns}/sim/clock") if args.clock is not None else None
+        feed = None
+        if args.foxglove is not None:
+            try:
+                view = live_view.LiveView(*args.foxglove)
+            except RuntimeError as exc:
+                return _error(f"cannot serve Foxglove on {args.foxglove[0]}:{args.foxglove[1]}: {exc}")
+            feed = live_view.Feed(view, ctl_ns)
+            if not quiet:
+                err.print(f"live view for Foxglove on {view.url}", highlight=False)
+
+        def publish(item) -> None:
+            pubs[item.key].put(item.data)
+            if feed is not None:
+                feed(keys[item.key], item.log_ns, item.data)
+
         timeline = Timeline(args.rate, first, paused=args.start_paused)
         ahead = ReadAhead(lambda frm: merged(sources, frm if frm is not None else start_ns, end_ns), args.loop)
         progress = Progress(TextColumn("[bold]replay[/]"), BarColumn(),
@@ -335,7 +351,7 @@ def run(args: argparse.Namespace) -> int:
                             console=err, disable=quiet or not err.is_terminal, transient=False)
         task = progress.add_task("replay", total=span or 1.0, sent=0)
         player = Player(
-            ahead, timeline, lambda item: pubs[item.key].put(item.data), first, last, _period_ns(files[0]),
+            ahead, timeline, publish, first, last, _period_ns(files[0]),
             status=lambda msg: status_pub.put(codec.encode(msg)),
             clock=(lambda msg: clock_pub.put(codec.encode(msg))) if clock_pub is not None else None,
             clock_hz=args.clock,
@@ -371,6 +387,8 @@ def run(args: argparse.Namespace) -> int:
             keyboard.close()
         if ahead is not None:
             ahead.close()
+        if view is not None:
+            view.close()
         for p in pubs:
             try:
                 p.undeclare()
