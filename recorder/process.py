@@ -219,7 +219,7 @@ class Recorder:
             key = self.keys.event("recorder")
             if self.wanted(key):
                 self.writer.write(key, self.ns_time(self.sim_time), time.time_ns(), data,
-                              schema_name(Event), message_schema(Event))
+                                  schema_name(Event), message_schema(Event))
             return data
 
     def done(self, now: float) -> bool:
