@@ -24,7 +24,7 @@ from protocol.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
 from protocol.faults import FaultSchedule
 from protocol.limits import RunLimits
 from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
-from recorder.summary import RunSummary, results_table
+from recorder.summary import RunSummary, results_table, table_title
 
 MAX_PRINTED_REJECTS = 5
 HUB_ABOVE = 30  # robots; beyond this the coordinator is the run's zenoh router (docs/runtime.md)
@@ -505,8 +505,7 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
     else:
         from rich.console import Console
         out = Console(width=None if sys.stdout.isatty() else 140)
-        out.print(results_table(summary, f"{sc.name}: final positions at t = {summary.last_t:.2f} s "
-                                         f"(limiter {'on' if sc.limiter.enabled else 'off'})"))
+        out.print(results_table(summary, table_title(summary, sc.name, "on" if sc.limiter.enabled else "off")))
         for source, counts in sorted(coord.rejected.items()):
             out.print(f"rejected by {source}: {sum(counts.values())} ("
                       + ", ".join(f"{k} {n}" for k, n in sorted(counts.items())) + ")")

@@ -23,7 +23,7 @@ from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Event, Pose, State
 from protocol.scenario import Scenario, ScenarioError, from_json
 from recorder import integrity, reader
 from recorder.reader import RecordingError
-from recorder.summary import RunSummary, results_table
+from recorder.summary import RunSummary, results_table, table_title
 
 # ---------------------------------------------------------------------------- data
 
@@ -121,7 +121,7 @@ class RunData:
     def title(self) -> str:
         """The title `platoon run` gives its table."""
         on = "?" if not self.scenario_stored else ("on" if self.scenario.limiter.enabled else "off")
-        return f"{self.name}: final positions at t = {self.summary.last_t:.2f} s (limiter {on})"
+        return table_title(self.summary, self.name, on)
 
     # ---------------------------------------------------------------- headline numbers
     def worst_encoder_vs_camera(self) -> tuple[float, int, float]:

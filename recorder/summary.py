@@ -26,6 +26,7 @@ class RobotResult:
     spacing_n: int = 0
     failed: bool = False
     mu_estimate: float = math.nan
+    positions_t: float = math.nan  # time the final encoder/camera/truth positions are from (set by settle)
     # recent history by step, so the final comparison takes encoder, camera and truth at one instant
     _truth_by_step: dict = field(default_factory=dict, repr=False)
     _encoder_by_step: dict = field(default_factory=dict, repr=False)
@@ -36,8 +37,10 @@ class RobotResult:
         if len(book) > 64:
             del book[min(book)]
 
-    def settle(self) -> None:
-        """Final positions at the last step for which encoder, camera (and truth) all exist."""
+    def settle(self, dt: float) -> None:
+        """Final positions at the last step for which encoder, camera (and truth) all exist;
+        `positions_t` becomes that step's time (the camera sees a control step only every
+        few frames, so it is usually a little before the end of the run)."""
         common = set(self._encoder_by_step) & set(self._camera_by_step)
         if common:
             step = max(common)
@@ -48,6 +51,9 @@ class RobotResult:
             step = max(self._encoder_by_step)
             self.encoder = self._encoder_by_step[step]
             self.truth = self._truth_by_step.get(step, self.truth)
+        else:
+            return
+        self.positions_t = step * dt
 
     @property
     def encoder_vs_camera(self) -> float:
@@ -148,7 +154,15 @@ class RunSummary:
 
     def settle(self) -> None:
         for r in self.robots.values():
-            r.settle()
+            r.settle(self.dt)
+
+    @property
+    def positions_t(self) -> float:
+        """Time of the final positions in the table (the latest robot's; nan when none):
+        what the table's title must say, not the last truth time."""
+        self.settle()
+        times = [r.positions_t for r in self.robots.values() if not math.isnan(r.positions_t)]
+        return max(times) if times else math.nan
 
     def rows(self) -> list[dict]:
         self.settle()
@@ -161,8 +175,16 @@ class RunSummary:
                 "spacing_rms": r.spacing_rms, "spacing_max": r.spacing_max if r.spacing_n else math.nan,
                 "slip_time": r.slip_time, "max_slip_speed": r.max_slip_speed,
                 "saturated_fraction": r.saturated_fraction, "mu_estimate": r.mu_estimate, "failed": r.failed,
+                "positions_t": r.positions_t,
             })
         return out
+
+
+def table_title(summary: RunSummary, name: str, limiter: str) -> str:
+    """`NAME: final positions at t = T s (limiter X)`, T the time the positions are from."""
+    t = summary.positions_t
+    when = "-" if math.isnan(t) else f"{t:.2f}"
+    return f"{name}: final positions at t = {when} s (limiter {limiter})"
 
 
 def results_table(summary: RunSummary, title: str):
@@ -179,11 +201,14 @@ def results_table(summary: RunSummary, title: str):
     def pair(p):
         return "-" if math.isnan(p[0]) else f"{p[0]:.3f}, {p[1]:.3f}"
 
-    summary.settle()
+    shown_t = summary.positions_t  # settles
     for r in summary.robots.values():
         spacing = "-" if not r.spacing_n else f"{r.spacing_rms:.3f} / {r.spacing_max:.3f}"
         gap = r.encoder_vs_camera
+        status = "[red]FAILED[/red]" if r.failed else "ok"
+        if not math.isnan(r.positions_t) and abs(r.positions_t - shown_t) > 0.5 * summary.dt:
+            status += f" (positions at t = {r.positions_t:.2f} s)"  # e.g. a robot that stopped early
         t.add_row(str(r.id), pair(r.encoder), pair(r.camera), "-" if math.isnan(gap) else f"{gap:.3f}",
                   spacing, f"{r.slip_time:.2f}", f"{r.max_slip_speed:.3f}", f"{100 * r.saturated_fraction:.0f}",
-                  "[red]FAILED[/red]" if r.failed else "ok")
+                  status)
     return t

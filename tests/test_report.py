@@ -45,9 +45,10 @@ def write(w: RecordingWriter, topic: str, msg) -> None:
 
 
 def make_recording(path: Path, drift: float = 0.05, slip_steps: int = 10, with_scenario: bool = True,
-                   name: str = "synthetic", chunk_size: int = 1 << 20) -> Path:
+                   name: str = "synthetic", chunk_size: int = 1 << 20, pose_steps: int = STEPS + 1) -> Path:
     """Two robots over STEPS steps; robot 2's encoder drifts linearly to `drift` m ahead of the
-    camera by the end, and its wheels slip in `slip_steps` steps from step 40."""
+    camera by the end, and its wheels slip in `slip_steps` steps from step 40. Robots publish
+    poses for steps 0 .. pose_steps - 1 (a real run has none for the last truth step)."""
     w = RecordingWriter(path, flush_interval=0, chunk_size=chunk_size)
     if with_scenario:
         w.add_metadata("scenario", {"json": to_json(scenario(name)).decode()})
@@ -71,6 +72,8 @@ def make_recording(path: Path, drift: float = 0.05, slip_steps: int = 10, with_s
                 t=t, t_capture=t, frame=k // 4,
                 robots=[CameraRobot(id=rid, x=truth_x(rid, k), y=0.0, phi=0.0) for rid in (1, 2)]))
         for rid in (1, 2):
+            if k >= pose_steps:
+                continue
             x = truth_x(rid, k) + (drift * k / STEPS if rid == 2 else 0.0)
             write(w, f"{NS}/robot/{rid}/pose", Pose(step=k, t=t, x=x, y=0.0, phi=0.0, v=1.0, omega=0.0))
             raw = 0.1 if k < 20 else 0.02
@@ -169,6 +172,20 @@ def test_report_prints_table_and_writes_plots(rec, tmp_path, capsys):
         w, h = png_size(path)
         assert w >= 600 and h >= 300 and path.stat().st_size > 15_000, name
     assert sorted(p.name for p in out.iterdir()) == sorted(expected)
+
+
+def test_table_time_is_the_time_of_its_positions(tmp_path, capsys):
+    # as in a real run: no pose for the last truth step (t = 1.00), camera on a control step
+    # every 4 steps, so the last instant with encoder and camera both is step 96
+    rec = make_recording(tmp_path / "r.mcap", pose_steps=STEPS)
+    data = report.load_run(rec)
+    assert data.summary.last_t == pytest.approx(1.0)
+    assert data.summary.positions_t == pytest.approx(0.96)
+    r2 = data.summary.robots[2]
+    assert r2.encoder == pytest.approx((truth_x(2, 96) + 0.05 * 96 / STEPS, 0.0))
+    assert r2.camera == pytest.approx((truth_x(2, 96), 0.0)) and r2.truth == pytest.approx((truth_x(2, 96), 0.0))
+    assert main(["report", str(rec), "--no-plots"]) == 0
+    assert "synthetic: final positions at t = 0.96 s (limiter on)" in capsys.readouterr().out
 
 
 def test_report_default_out_dir_and_no_plots(rec, capsys):
