@@ -120,6 +120,9 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
             if r.needs_neighbour(k) and r.neighbour_id is not None:
                 nb = poses_prev[r.neighbour_id - 1]
             out = r.step(s, nb)
+            for note in r.take_notices():  # what the robot's shell would publish as events
+                events.append((k, note.kind, r.robot_id, note.message))
+                summary.on_event(note.kind, r.robot_id)
             tau[i] = (out.cmd.tau_r, out.cmd.tau_l)
             poses_now.append(out.pose)
             summary.on_pose(i + 1, out.pose)

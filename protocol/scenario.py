@@ -150,11 +150,12 @@ class Limiter(_Section):
     enabled: bool = True
     mu_nominal: float = 0.24  # the mu the limit is computed from (paper: 0.24)
     safety: float = 1.0  # fraction of tau_max allowed (paper's conservative choice: 0.8)
-    mode: Literal["per_wheel", "curvature"] = "per_wheel"
+    mode: Literal["per_wheel", "curvature", "friction_circle"] = "per_wheel"
     adaptive: bool = False  # use the online friction estimate instead of mu_nominal
     adaptive_above_nominal: bool = False  # let the estimate raise the limit above mu_nominal (default: only lower it)
+    turn_share: float = 0.8  # friction_circle: share of the circle a steady turn may take before the reference slows
 
-    RANGES = {"mu_nominal": "(0, 2]", "safety": "(0, 2]"}
+    RANGES = {"mu_nominal": "(0, 2]", "safety": "(0, 2]", "turn_share": "(0, 1]"}
 
 
 class Estimator(_Section):

@@ -18,9 +18,22 @@ from protocol.scenario import Scenario
 from robot_agent.controller import InnerLoop, OuterLoop, split_torques, tracking_error
 from robot_agent.encoder import Encoder
 from robot_agent.estimator import FrictionEstimator
-from robot_agent.limiter import TorqueLimiter, clip
+from robot_agent.limiter import Motion, TorqueLimiter, clip
 from robot_agent.odometry import Odometry, wrap_angle
 from robot_agent.reference import Reference, ReferenceGenerator
+
+
+SLOWED_BY = 0.005  # a speed lowered by less than this is not worth a notice
+
+
+@dataclass(frozen=True)
+class Notice:
+    """Something the run should say (published by the shell as an event)."""
+
+    t: float
+    level: str  # "info" or "warning"
+    kind: str
+    message: str
 
 
 @dataclass
@@ -55,7 +68,16 @@ class RobotCore:
                                  initial_pose if initial_pose is not None else start, sc.control.velocity_window)
         if predict_neighbour is None:
             predict_neighbour = sc.control.neighbour_prediction
-        self.reference = ReferenceGenerator(sc, robot_id, start=start, predict_neighbour=predict_neighbour)
+        self.limiter = TorqueLimiter(p, sc.limiter)
+        self.estimator = FrictionEstimator(sc, robot_id)
+        governor = None
+        if self.limiter.governs_speed:  # friction circle: the reference slows where a turn would not fit
+            def governor(v: float, w: float) -> float:
+                return self.limiter.speed_scale(v, w, self.estimator.mu)
+        self.reference = ReferenceGenerator(sc, robot_id, start=start, predict_neighbour=predict_neighbour,
+                                            governor=governor)
+        self.notices: list[Notice] = []  # for the shell to publish as events
+        self._slowed: tuple[float, float] | None = None  # (start, lowest g) of a speed-lowering episode
         c = sc.control
         self.outer = OuterLoop(c.k_x, c.k_y, c.k_phi)
         # feed-forward accelerations bounded by what both motors at peak torque could give
@@ -64,8 +86,6 @@ class RobotCore:
         self.inner = InnerLoop(p.m_eff, p.I_eff, c.kp_v, c.ki_v, c.kp_w, c.ki_w, p.r, p.b,
                                a_max=a_max, alpha_max=alpha_max)
         self._source: str | None = None
-        self.limiter = TorqueLimiter(p, sc.limiter)
-        self.estimator = FrictionEstimator(sc, robot_id)
         self.faults = FaultSchedule.of(sc).for_robot(robot_id)
         self._t_prev: float | None = None
         self.last: StepOutput | None = None
@@ -86,6 +106,30 @@ class RobotCore:
     @property
     def mu_estimate(self) -> float:
         return self.estimator.mu
+
+    def take_notices(self) -> list[Notice]:
+        """What the robot has to say since the last call (e.g. that the friction-circle limiter
+        lowered the reference's speed); the shell publishes them as events."""
+        out, self.notices = self.notices, []
+        return out
+
+    def _note_speed(self, t: float, g: float) -> None:
+        """One notice when the speed governor starts lowering the speed (by more than
+        SLOWED_BY), one when it lets go, with how long and how far."""
+        if g < 1.0 - SLOWED_BY:
+            if self._slowed is None:
+                self._slowed = (t, g)
+                self.notices.append(Notice(t, "warning", "speed_lowered", (
+                    f"robot {self.robot_id}: the turn does not fit in the friction circle at full speed; "
+                    f"reference speed lowered")))
+            else:
+                self._slowed = (self._slowed[0], min(self._slowed[1], g))
+        elif self._slowed is not None and g >= 1.0 - SLOWED_BY:
+            t0, low = self._slowed
+            self._slowed = None
+            self.notices.append(Notice(t, "info", "speed_restored", (
+                f"robot {self.robot_id}: reference speed back to full after {t - t0:.2f} s "
+                f"(lowest {100 * low:.0f} %)")))
 
     # ------------------------------------------------------------------ inputs
     def on_camera(self, frame: CameraPoses) -> None:
@@ -117,17 +161,25 @@ class RobotCore:
             tau = sc.control.open_loop_torque if t < sc.control.open_loop_duration else 0.0
             demand = (tau, tau)
             inner = None
+            motion = Motion(odo.v, odo.omega, 0.0, odo.v, odo.omega)
         else:
             v_d, w_d = self.outer(x_e, y_e, phi_e, ref.v, ref.omega)
+            if self.limiter.governs_speed:  # a command whose turn would not fit: slower, same curvature
+                g = self.limiter.speed_scale(v_d, w_d, self.estimator.mu)
+                v_d, w_d = g * v_d, g * w_d
             rebase = self._source is not None and ref.source != self._source
             inner = self.inner(v_d, w_d, odo.v, odo.omega, dt, rebase=rebase)
             demand = split_torques(inner.F, inner.tau_w, p.r, p.b)
+            motion = Motion(v_d, w_d, inner.a_w, odo.v, odo.omega)
         raw = (clip(demand[0], peak), clip(demand[1], peak))
-        lim = self.limiter(*raw, mu_estimate=self.estimator.mu)
+        lim = self.limiter(*raw, mu_estimate=self.estimator.mu, motion=motion)
         if inner is not None:
-            given = min(peak, lim.limit) if self.limiter.enabled else peak
-            sat = [(1 if d > 0 else -1) if abs(d) > given else 0 for d in demand]
+            # a wheel cut by the motor's peak or by the limiter, in the direction it was cut
+            cut = (abs(demand[0]) > peak or lim.saturated_r, abs(demand[1]) > peak or lim.saturated_l)
+            sat = [(1 if d > out else -1) if c else 0 for d, out, c in zip(demand, (lim.tau_r, lim.tau_l), cut)]
             self.inner.integrate(inner.v_e, inner.w_e, dt, sat[0], sat[1])
+        if self.limiter.governs_speed:
+            self._note_speed(t, self.reference.speed_scale)
         if sc.motor.model == "envelope":  # what the motors will deliver at the wheels' speed
             rate_r, rate_l = (odo.v + p.b * odo.omega) / p.r, (odo.v - p.b * odo.omega) / p.r
             self.estimator.record_torque(t, p.motor_torque(lim.tau_r, rate_r), p.motor_torque(lim.tau_l, rate_l))

@@ -1,4 +1,5 @@
-"""The slip-avoiding torque limiter (paper Eq. 4 used as a saturation).
+"""The slip-avoiding torque limiter (paper Eq. 4 used as a saturation, and its
+friction-circle extension for curves).
 
 limit = safety * tau_max(mu), with mu = limiter.mu_nominal, or the online friction
 estimate when limiter.adaptive. By default the estimate can only lower mu below
@@ -8,12 +9,21 @@ limiter.adaptive_above_nominal it may also raise it, for a floor better than bel
 * "curvature": if either wheel exceeds the limit both torques are scaled by the same factor
   so that the larger one meets it; the ratio tau_R / tau_L, hence the commanded
   curvature of the acceleration, is kept.
+* "friction_circle": Eq. 4 bounds the longitudinal force alone; in a turn each wheel
+  must also carry its share of the centripetal force, and the sum must stay inside the
+  friction circle |(F_long, F_lat)| <= safety mu N. From the commanded motion (v, omega,
+  d omega/dt) the lateral force per wheel is q = m_t |v omega + d domega| / 2; each
+  wheel's longitudinal ground force, an affine function of the two torques while the
+  wheels roll (`RollingForces`), is then bounded by sqrt((safety mu N)^2 - q^2).
+  Where even the steady turn does not fit, the reference's speed is lowered
+  (`speed_scale`, used by the reference). docs/control.md derives it.
 Disabled, torques pass through (the reported limit is still the one that would apply).
 `saturated_*` says a wheel's torque exceeded the limit (in curvature mode the smaller
 wheel is scaled too but is reported saturated only if it exceeded the limit itself).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from protocol.params import RobotParams
@@ -29,8 +39,110 @@ class Limited:
     saturated_l: bool
 
 
+@dataclass(frozen=True)
+class Motion:
+    """What the friction-circle limit needs to know about the motion.
+
+    v, omega, domega: the commanded motion (the controller's v_d, omega_d and the rate of
+    omega_d); v_meas, omega_meas: the odometry's, the state the torques act on.
+    """
+
+    v: float
+    omega: float
+    domega: float
+    v_meas: float
+    omega_meas: float
+
+
 def clip(x: float, lim: float) -> float:
     return -lim if x < -lim else lim if x > lim else x
+
+
+def turn_forces(p: RobotParams, v: float, omega: float, domega: float = 0.0) -> tuple[float, float, float]:
+    """Ground forces (F_R, F_L longitudinal, Q lateral total) that a rolling robot needs to
+    move with axle-midpoint speed v, yaw rate omega, yaw acceleration domega and dv/dt = 0.
+
+    Rigid body about the CoM (d ahead of the axle, wheels at (-d, -+b), frictionless caster):
+        sum F_long = m_t (dv/dt - d omega^2)             (the CoM circles ahead of the axle)
+        Q          = m_t (v omega + d domega)             (centripetal, CoM lateral speed d omega)
+        b (F_R - F_L) = I_z domega + d Q                  (yaw about the CoM)
+    """
+    Q = p.m_t * (v * omega + p.d * domega)
+    total = -p.m_t * p.d * omega * omega
+    diff = (p.I_z * domega + p.d * Q) / p.b
+    return 0.5 * (total + diff), 0.5 * (total - diff), Q
+
+
+def speed_scale(p: RobotParams, radius: float, v: float, omega: float) -> float:
+    """The factor g <= 1 by which (v, omega) must be scaled (same path curvature) for the
+    steady turn to fit in friction circles of `radius` [N] per wheel, the lateral force
+    shared equally. Steady-turn forces grow with g^2, so
+        g^2 = radius / max_i |(F_i, Q/2)|  at (v, omega).
+    """
+    f_r, f_l, q = turn_forces(p, v, omega)
+    need = max(math.hypot(f_r, 0.5 * q), math.hypot(f_l, 0.5 * q))
+    if need <= radius or need <= 0.0:
+        return 1.0
+    return math.sqrt(max(radius, 0.0) / need)
+
+
+class RollingForces:
+    """Longitudinal ground force on each wheel while both roll, as an affine function of the
+    torques at a given (v, omega):  F_R = a tau_R + c tau_L + f_R,  F_L = c tau_R + a tau_L + f_L.
+
+    From the rolling dynamics (docs/model.md section 3),
+        m_eff dv/dt     = (tau_R + tau_L)/r + m_t d omega^2
+        I_eff domega/dt = b (tau_R - tau_L)/r - m_t d omega v
+    and the wheel spin I_wy alpha_i = tau_i - r F_i with alpha_i = (dv/dt +- b domega/dt)/r.
+    c is small (0.4 % of a here): the wheels' spin inertia couples them only through the body.
+    """
+
+    def __init__(self, p: RobotParams):
+        self.p = p
+        k = p.I_wy / p.r ** 3
+        self.a = 1.0 / p.r - k * (1.0 / p.m_eff + p.b ** 2 / p.I_eff)
+        self.c = -k * (1.0 / p.m_eff - p.b ** 2 / p.I_eff)
+
+    def offsets(self, v: float, omega: float) -> tuple[float, float]:
+        """(f_R, f_L): the ground forces at zero torque, from the motion's own inertia terms."""
+        p = self.p
+        dv0 = p.m_t * p.d * omega * omega / p.m_eff
+        bdw0 = -p.b * p.m_t * p.d * omega * v / p.I_eff
+        s = p.I_wy / p.r ** 2
+        return -s * (dv0 + bdw0), -s * (dv0 - bdw0)
+
+    def forces(self, tau_r: float, tau_l: float, v: float, omega: float) -> tuple[float, float]:
+        f_r, f_l = self.offsets(v, omega)
+        return self.a * tau_r + self.c * tau_l + f_r, self.c * tau_r + self.a * tau_l + f_l
+
+    def clip(self, tau_r: float, tau_l: float, bound: float, v: float, omega: float) -> tuple[float, float]:
+        """The torques nearest (tau_r, tau_l), wheel by wheel, whose rolling forces satisfy
+        |F_R|, |F_L| <= bound: a wheel within its band keeps its torque, a wheel outside is
+        set on the band's edge (both at once: the 2x2 linear system)."""
+        a, c = self.a, self.c
+        f = self.offsets(v, omega)
+
+        def band(i: int, other: float) -> tuple[float, float]:
+            return (-bound - f[i] - c * other) / a, (bound - f[i] - c * other) / a
+
+        def inside(i: int, tau: float, other: float) -> bool:
+            lo, hi = band(i, other)
+            return lo - 1e-15 <= tau <= hi + 1e-15
+
+        t = (tau_r, tau_l)
+        if inside(0, t[0], t[1]) and inside(1, t[1], t[0]):
+            return t
+        for i in (0, 1):  # one wheel on its edge, the other keeps its torque
+            j = 1 - i
+            lo, hi = band(i, t[j])
+            ti = min(max(t[i], lo), hi)
+            if inside(j, t[j], ti):
+                return (ti, t[j]) if i == 0 else (t[j], ti)
+        # both on their edges, each on the side its demand was beyond
+        s = [1.0 if (t[i] - band(i, t[1 - i])[1]) > 0 else -1.0 for i in (0, 1)]
+        rhs = (s[0] * bound - f[0], s[1] * bound - f[1])
+        det = a * a - c * c
+        return (a * rhs[0] - c * rhs[1]) / det, (a * rhs[1] - c * rhs[0]) / det
 
 
 class TorqueLimiter:
@@ -42,6 +154,8 @@ class TorqueLimiter:
         self.adaptive = config.adaptive
         self.mu_nominal = config.mu_nominal
         self.above_nominal = config.adaptive_above_nominal
+        self.turn_share = config.turn_share
+        self.rolling = RollingForces(params)
 
     def mu(self, mu_estimate: float | None = None) -> float:
         """The mu the limit is computed from."""
@@ -52,7 +166,32 @@ class TorqueLimiter:
     def limit(self, mu_estimate: float | None = None) -> float:
         return self.safety * self.params.tau_max(self.mu(mu_estimate))
 
-    def __call__(self, tau_r: float, tau_l: float, mu_estimate: float | None = None) -> Limited:
+    def circle_radius(self, mu_estimate: float | None = None) -> float:
+        """safety * mu N [N]: the friction circle each wheel is kept inside."""
+        return self.safety * self.mu(mu_estimate) * self.params.normal_load
+
+    @property
+    def governs_speed(self) -> bool:
+        return self.enabled and self.mode == "friction_circle"
+
+    def speed_scale(self, v: float, omega: float, mu_estimate: float | None = None) -> float:
+        """friction_circle mode: the factor the reference's (v, omega) is scaled by so that the
+        steady turn takes at most `turn_share` of the friction circle (1 otherwise)."""
+        if not self.governs_speed:
+            return 1.0
+        return speed_scale(self.params, self.turn_share * self.circle_radius(mu_estimate), v, omega)
+
+    def lateral_share(self, motion: Motion) -> float:
+        """Lateral force per wheel [N] the commanded (or, if larger, the measured) turn needs."""
+        p = self.params
+        commanded = abs(motion.v * motion.omega + p.d * motion.domega)
+        measured = abs(motion.v_meas * motion.omega_meas)
+        return 0.5 * p.m_t * max(commanded, measured)
+
+    def __call__(self, tau_r: float, tau_l: float, mu_estimate: float | None = None,
+                 motion: Motion | None = None) -> Limited:
+        if self.mode == "friction_circle":
+            return self._circle(tau_r, tau_l, mu_estimate, motion)
         lim = self.limit(mu_estimate)
         if not self.enabled:
             return Limited(tau_r, tau_l, lim, False, False)
@@ -65,3 +204,14 @@ class TorqueLimiter:
             # clip after scaling only so that rounding never puts a wheel an ulp past the limit
             tau_r, tau_l = clip(tau_r * scale, lim), clip(tau_l * scale, lim)
         return Limited(tau_r, tau_l, lim, sat_r, sat_l)
+
+    def _circle(self, tau_r: float, tau_l: float, mu_estimate: float | None, motion: Motion | None) -> Limited:
+        radius = self.circle_radius(mu_estimate)
+        q = self.lateral_share(motion) if motion is not None else 0.0
+        bound = math.sqrt(max(radius * radius - q * q, 0.0))  # longitudinal force left per wheel
+        limit = bound / (self.rolling.a + self.rolling.c)  # as a torque, Eq. 4's way (equal torques)
+        if not self.enabled:
+            return Limited(tau_r, tau_l, limit, False, False)
+        v, w = (motion.v_meas, motion.omega_meas) if motion is not None else (0.0, 0.0)
+        out_r, out_l = self.rolling.clip(tau_r, tau_l, bound, v, w)
+        return Limited(out_r, out_l, limit, out_r != tau_r, out_l != tau_l)

@@ -141,6 +141,8 @@ class RobotProcess:
         out = self.core.step(sensors, neighbour)
         self.pub_state.put(codec.encode(State.from_parts(out.cmd, out.pose, out.status, self.seq)))
         self.seq += 1
+        for n in self.core.take_notices():  # e.g. the friction-circle limiter lowered the speed
+            self.node.event(n.level, n.kind, n.message, robot=self.rid, step=k)
 
     def _link_down(self, t: float | None) -> bool:
         """Whether a `link_loss` fault has this robot's link down now (wall clock, like a

@@ -23,11 +23,18 @@ If the neighbour's pose is missing (lost, or a comm_loss fault), the last pose r
 propagated forward with the feed-forward motion (the profile's v, omega from the time of
 that pose), exactly as the virtual reference would have moved. If no pose was ever
 received, the robot keeps tracking its own virtual reference.
+
+With a `governor` (the friction-circle limiter's `speed_scale`), the profile is not read at
+the run's time t but at a profile time tau that advances by g dt per step, g <= 1 the
+governor's factor at the profile's (v, omega): the reference moves along the same path,
+more slowly where the turn would not fit in the friction circle, and its feed-forward is
+(g v(tau), g omega(tau)). Without one, tau = t and nothing changes.
 """
 from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from protocol.messages import Pose
@@ -122,6 +129,30 @@ class VirtualReference:
         return self._pose
 
 
+class ProfileClock:
+    """Profile time tau for run time t: tau advances by g dt, g = governor(v(tau), omega(tau))
+    evaluated once per step (g of the previous step carries the clock to this one)."""
+
+    def __init__(self, profile: VelocityProfile, governor: Callable[[float, float], float]):
+        self.profile = profile
+        self.governor = governor
+        self.t = 0.0
+        self.tau = 0.0
+        self.g = governor(*profile.at(0.0))
+
+    def at(self, t: float) -> tuple[float, float]:
+        """(tau, g) at run time t (t non-decreasing)."""
+        if t > self.t:
+            self.tau += self.g * (t - self.t)
+            self.t = t
+            self.g = min(1.0, max(0.0, self.governor(*self.profile.at(self.tau))))
+        return self.tau, self.g
+
+    def tau_of(self, t: float) -> float:
+        """Profile time of an earlier run time (linear back from now: for extrapolation)."""
+        return self.tau - self.g * (self.t - t)
+
+
 def neighbour_of(topology: str, count: int, robot_id: int) -> int | None:
     """Whose pose robot `robot_id` listens to: ring i-1 (leader: the tail N), chain i-1
     (leader: nobody), a single robot: nobody."""
@@ -154,7 +185,8 @@ class ReferenceGenerator:
     """What robot `robot_id` tracks at each step (see the module docstring)."""
 
     def __init__(self, scenario: Scenario, robot_id: int,
-                 start: tuple[float, float, float] | None = None, predict_neighbour: bool = True):
+                 start: tuple[float, float, float] | None = None, predict_neighbour: bool = True,
+                 governor: Callable[[float, float], float] | None = None):
         rb = scenario.robots
         self.robot_id = robot_id
         self.count = rb.count
@@ -166,6 +198,8 @@ class ReferenceGenerator:
         self.profile = VelocityProfile.from_scenario(scenario)
         start = start if start is not None else rb.start_poses()[robot_id - 1]
         self.virtual = VirtualReference(self.profile, start)
+        self.clock = ProfileClock(self.profile, governor) if governor is not None else None
+        self.speed_scale = 1.0  # the governor's g of the last step
         self.neighbour_id = neighbour_of(rb.topology, rb.count, robot_id)
         if self.neighbour_id is None:
             self.offset = 0.0
@@ -192,8 +226,11 @@ class ReferenceGenerator:
                 return arc_step(nb.x, nb.y, nb.phi, nb.v * h, nb.omega * h)
             return nb.x, nb.y, nb.phi
         # missing: propagate the last pose with the profile's motion, incrementally
+        if self.clock is not None:  # in profile time
+            target = self.clock.tau_of(target)
         if self._extrap is None or target < self._extrap[0]:
-            self._extrap = (nb.t, (nb.x, nb.y, nb.phi))
+            t_nb = nb.t if self.clock is None else self.clock.tau_of(nb.t)
+            self._extrap = (t_nb, (nb.x, nb.y, nb.phi))
         t0, pose = self._extrap
         if target > t0:
             pose = self.profile.advance(pose, t0, target)
@@ -202,8 +239,15 @@ class ReferenceGenerator:
 
     def at(self, t: float, fresh: bool) -> Reference:
         """Reference at time t; `fresh` says whether this step's neighbour pose arrived."""
-        v_r, w_r = self.profile.at(t)
-        vx, vy, vphi = self.virtual.pose_at(t)
+        if self.clock is None:
+            v_r, w_r = self.profile.at(t)
+            vx, vy, vphi = self.virtual.pose_at(t)
+        else:
+            tau, g = self.clock.at(t)
+            self.speed_scale = g
+            v_r, w_r = self.profile.at(tau)
+            v_r, w_r = g * v_r, g * w_r
+            vx, vy, vphi = self.virtual.pose_at(tau)
         if self.neighbour_id is None or t < self.coordination_start or self.last_neighbour is None:
             return Reference(vx, vy, vphi, v_r, w_r, "virtual")
         x, y, phi = along_heading(self._neighbour_at(t, fresh), self.offset)

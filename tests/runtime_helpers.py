@@ -7,6 +7,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 from mcap.reader import make_reader
 
 from coordinator.harness import processes_with, run_command
@@ -82,3 +83,41 @@ def events(topics: dict, ns: str) -> list[dict]:
     merged = sorted(((pt, p) for topic, msgs in topics.items() if keys.is_events(topic) for _, pt, p in msgs),
                     key=lambda x: x[0])
     return [json.loads(p) for _, p in merged]
+
+
+class Recorded:
+    """Per-step arrays of a finished run, read back from its MCAP file."""
+
+    def __init__(self, run: Run):
+        code, result, err = run.wait(timeout=240)
+        assert code == 0, err
+        self.result = result
+        self.robots = {r["id"]: r for r in result["robots"]}
+        topics = read_mcap(run.mcap)
+        ns = run.namespace
+        truth = [json.loads(p) for _, _, p in topics[f"{ns}/world/truth"]]
+        self.t = np.array([m["t"] for m in truth])
+        self.slipping = np.array([[any(w["slipping"] for w in r["wheels"]) for r in m["robots"]] for m in truth])
+        self.x = np.array([[r["x"] for r in m["robots"]] for m in truth])  # axle midpoint, (steps, robots)
+        self.y = np.array([[r["y"] for r in m["robots"]] for m in truth])
+        self.mu_true = np.array([[np.mean([w["mu"] for w in r["wheels"]]) for r in m["robots"]] for m in truth])
+        n = len(self.robots)
+        self.events = events(topics, ns)
+        self.mu_est = {i: np.array([json.loads(p)["mu_estimate"] for _, _, p in topics[f"{ns}/robot/{i}/state"]])
+                       for i in range(1, n + 1)}
+
+    def episodes(self, rid: int) -> int:
+        """Number of separate slip episodes of robot `rid` (gaps of < 0.1 s merged)."""
+        s = self.slipping[:, rid - 1].astype(int)
+        starts = np.flatnonzero(np.diff(np.r_[0, s]) == 1)
+        ends = np.flatnonzero(np.diff(np.r_[s, 0]) == -1)
+        merged = 0
+        last_end = -10**9
+        for a, b in zip(starts, ends):
+            if a - last_end > 10:
+                merged += 1
+            last_end = b
+        return merged
+
+    def max(self, key: str) -> float:
+        return max(r[key] for r in self.robots.values())
