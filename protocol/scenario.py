@@ -127,8 +127,9 @@ class Profile(_Section):
             raise ValueError("`t` must be strictly increasing")
 
 
-class Control(_Section):
-    mode: Literal["track", "open_loop"] = "track"
+class TrackControl(_Section):
+    """The paper's two-loop tracking controller (Eq. 7 outer, Eq. 8 inner)."""
+
     k_x: float = 4.0  # Eq. 7a [1/s]
     k_y: float = 16.0  # Eq. 7b [1/m^2]
     k_phi: float = 6.0  # Eq. 7b [1/m]
@@ -136,14 +137,40 @@ class Control(_Section):
     ki_v: float = 20.0  # Eq. 8, linear [N/m]
     kp_w: float = 0.4  # Eq. 8, angular [N m s]
     ki_w: float = 1.0  # Eq. 8, angular [N m]
+
+    RANGES = {gain: "[0, 10000]" for gain in ("k_x", "k_y", "k_phi", "kp_v", "ki_v", "kp_w", "ki_w")}
+
+
+class OpenLoopControl(_Section):
+    """The paper's single-robot test: a torque step on both wheels."""
+
+    torque: float = 0.13  # torque on both wheels [N m]
+    duration: float = 0.5  # how long the torque is applied [s]
+
+    RANGES = {"torque": "[-10, 10]", "duration": f"[0, {MAX_TIME}]"}
+
+
+class CaccControl(_Section):
+    """Ploeg's CACC for the followers' speed (as in Plexe); steering and the inner loop are
+    the paper's (control.track)."""
+
+    headway: float = 0.5  # h: time gap on top of robots.spacing, gap = spacing + h v [s] (Plexe 0.5)
+    kp: float = 0.2  # gain on the spacing error [1/s^2] (Plexe 0.2)
+    kd: float = 0.7  # gain on its rate [1/s] (Plexe 0.7)
+    accel_filter: float = 0.1  # s, low-pass of the accelerations taken from reported speeds
+
+    RANGES = {"headway": "(0, 100]", "kp": "[0, 10000]", "kd": "[0, 10000]", "accel_filter": "(0, 100]"}
+
+
+class Control(_Section):
+    mode: Literal["track", "open_loop", "cacc"] = "track"  # which controller (a section of its own below)
     velocity_window: int = 4  # control steps over which encoder velocities are averaged
     neighbour_prediction: bool = True  # move the neighbour's step k-1 pose one period forward (False: the paper's raw pose)
-    open_loop_torque: float = 0.13  # open_loop mode: torque on both wheels [N m]
-    open_loop_duration: float = 0.5  # open_loop mode: how long the torque is applied [s]
+    track: TrackControl = msgspec.field(default_factory=TrackControl)
+    open_loop: OpenLoopControl = msgspec.field(default_factory=OpenLoopControl)
+    cacc: CaccControl = msgspec.field(default_factory=CaccControl)
 
-    RANGES = {**{gain: "[0, 10000]" for gain in ("k_x", "k_y", "k_phi", "kp_v", "ki_v", "kp_w", "ki_w")},
-              "velocity_window": "[1, 1000]", "open_loop_torque": "[-10, 10]",
-              "open_loop_duration": f"[0, {MAX_TIME}]"}
+    RANGES = {"velocity_window": "[1, 1000]"}
 
 
 class Limiter(_Section):

@@ -305,7 +305,9 @@ def spacing_errors(data: "RunData", out: Path) -> Path | None:
     _plain_axis(ax, 1.0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
-    ax.set_title(f"spacing error = gap along predecessor's heading - {data.summary.spacing:g} m - "
+    policy = f"({data.summary.spacing:g} m + {data.summary.headway:g} s x v)" if data.summary.headway \
+        else f"{data.summary.spacing:g} m"
+    ax.set_title(f"spacing error = gap along predecessor's heading - {policy} - "
                  f"{_subtitle(data)}", fontsize=10)
     return _save(fig, out, "spacing_errors.png")
 

@@ -118,6 +118,15 @@ class RunData:
         return "limiter on" + (f" ({', '.join(extra)})" if extra else "")
 
     @property
+    def controller_label(self) -> str:
+        if not self.scenario_stored:
+            return "controller unknown"
+        mode = self.scenario.control.mode
+        if mode == "cacc":
+            return f"cacc, h {self.scenario.control.cacc.headway:g} s"
+        return mode
+
+    @property
     def title(self) -> str:
         """The title `platoon run` gives its table."""
         on = "?" if not self.scenario_stored else ("on" if self.scenario.limiter.enabled else "off")
@@ -283,7 +292,6 @@ def load_run(path: str | Path) -> RunData:
     L: dict[int, dict[str, list]] = {rid: {k: [] for k in ("truth", "enc", "cam", "status", "spacing")}
                                      for rid in ids}
     events: list[Event] = []
-    spacing = summary.spacing
     for kind, rid, msg in decoded:
         if kind == "truth":
             summary.on_truth(msg)
@@ -304,7 +312,7 @@ def load_run(path: str | Path) -> RunData:
                 pred = by_id.get(r_id - 1)
                 if pred is not None:
                     gap = (pred.x - r.x) * math.cos(pred.phi) + (pred.y - r.y) * math.sin(pred.phi)
-                    L[r_id]["spacing"].append((msg.t, gap - spacing))
+                    L[r_id]["spacing"].append((msg.t, gap - summary.desired_gap(r.v)))
         elif kind == "pose":
             summary.on_pose(rid, msg)
             if rid in L:
@@ -495,7 +503,8 @@ def _metrics(data: RunData, rid: int) -> tuple[float, float, float, float]:
 def compare_table(a: RunData, b: RunData):
     from rich.table import Table
 
-    t = Table(title=f"A = {a.name} ({a.limiter_label})  vs  B = {b.name} ({b.limiter_label})")
+    t = Table(title=f"A = {a.name} ({a.controller_label}, {a.limiter_label})  vs  "
+                    f"B = {b.name} ({b.controller_label}, {b.limiter_label})")
     t.add_column("robot", justify="right")
     for col in ("|enc - cam| A [m]", "B", "B/A", "spacing RMS A [m]", "B", "B/A",
                 "slipping A [s]", "B", "B-A", "max slip A [m/s]", "B"):
@@ -539,7 +548,7 @@ def run_compare(args: argparse.Namespace) -> int:
     console = _console()
     for label, d in (("A", a), ("B", b)):
         console.print(f"{label}: {d.path}  ({d.name}, {d.summary.n} robot(s), t = {d.summary.last_t:.2f} s, "
-                      f"{d.limiter_label})", highlight=False)
+                      f"controller {d.controller_label}, {d.limiter_label})", highlight=False)
         for note in d.notes:
             console.print(f"   [yellow]note[/]: {note}")
     if a.scenario_stored and b.scenario_stored:

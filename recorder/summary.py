@@ -83,13 +83,20 @@ class RunSummary:
     robots: dict[int, RobotResult] = field(default_factory=dict)
     last_t: float = 0.0
     events: dict[str, int] = field(default_factory=dict)
+    headway: float = 0.0  # time gap of the spacing policy (control.mode = cacc), 0 = constant spacing
 
     def __post_init__(self) -> None:
         self.robots = {i: RobotResult(i) for i in range(1, self.n + 1)}
 
     @classmethod
     def for_scenario(cls, sc) -> "RunSummary":
-        return cls(sc.robots.count, sc.sim.control_period, sc.robots.spacing, sc.robots.coordination_start)
+        headway = sc.control.cacc.headway if sc.control.mode == "cacc" else 0.0
+        return cls(sc.robots.count, sc.sim.control_period, sc.robots.spacing, sc.robots.coordination_start,
+                   headway=headway)
+
+    def desired_gap(self, v: float) -> float:
+        """The gap a follower at speed v should keep: the spacing, plus h v for a time-gap policy."""
+        return self.spacing + self.headway * max(v, 0.0) if self.headway else self.spacing
 
     def on_truth(self, msg: Truth) -> None:
         self.last_t = max(self.last_t, msg.t)
@@ -113,7 +120,7 @@ class RunSummary:
             if pred is None:
                 continue
             gap = (pred.x - r.x) * math.cos(pred.phi) + (pred.y - r.y) * math.sin(pred.phi)
-            err = abs(gap - self.spacing)
+            err = abs(gap - self.desired_gap(r.v))
             res = self.robots[rid]
             res.spacing_sq += err * err
             res.spacing_n += 1

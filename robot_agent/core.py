@@ -2,9 +2,10 @@
 
 Per control step k (sensors of step k, the neighbour's pose of step k-1):
   encoder counts -> odometry pose, v, omega -> friction estimator (encoder side)
-  -> reference (virtual, or neighbour moved by the spacing) -> Eq. 5 error -> Eq. 7 outer loop
-  -> Eq. 8 inner loop -> Eq. 11 split -> motor clip -> limiter -> command
-  -> conditional integration (anti-windup) -> estimator learns the applied torques.
+  -> reference (virtual, or neighbour moved by the spacing) -> Eq. 5 error
+  -> the controller of control.mode (robot_agent.controllers; the paper's: Eq. 7 outer loop
+     -> Eq. 8 inner loop -> Eq. 11 split) -> motor clip -> limiter -> command
+  -> the controller's anti-windup -> estimator learns the applied torques.
 No bus, no I/O: `robot_agent.process` wires it to zenoh, an in-process runner may step it
 directly.
 """
@@ -15,10 +16,11 @@ from dataclasses import dataclass
 from protocol.messages import CameraPoses, Cmd, Pose, Sensors, Status
 from protocol.faults import FaultSchedule
 from protocol.scenario import Scenario
-from robot_agent.controller import InnerLoop, OuterLoop, split_torques, tracking_error
+from robot_agent.controller import tracking_error
+from robot_agent.controllers import ControlInput, make_controller
 from robot_agent.encoder import Encoder
 from robot_agent.estimator import FrictionEstimator
-from robot_agent.limiter import Motion, TorqueLimiter, clip
+from robot_agent.limiter import TorqueLimiter, clip
 from robot_agent.odometry import Odometry, wrap_angle
 from robot_agent.reference import Reference, ReferenceGenerator
 
@@ -74,17 +76,11 @@ class RobotCore:
         if self.limiter.governs_speed:  # friction circle: the reference slows where a turn would not fit
             def governor(v: float, w: float) -> float:
                 return self.limiter.speed_scale(v, w, self.estimator.mu)
+        self.controller = make_controller(sc, robot_id, governor)
         self.reference = ReferenceGenerator(sc, robot_id, start=start, predict_neighbour=predict_neighbour,
-                                            governor=governor)
+                                            governor=governor, spacing=self.controller.spacing)
         self.notices: list[Notice] = []  # for the shell to publish as events
         self._slowed: tuple[float, float] | None = None  # (start, lowest g) of a speed-lowering episode
-        c = sc.control
-        self.outer = OuterLoop(c.k_x, c.k_y, c.k_phi)
-        # feed-forward accelerations bounded by what both motors at peak torque could give
-        a_max = 2.0 * p.motor_peak_torque / (p.r * p.m_eff)
-        alpha_max = 2.0 * p.motor_peak_torque * p.b / (p.r * p.I_eff)
-        self.inner = InnerLoop(p.m_eff, p.I_eff, c.kp_v, c.ki_v, c.kp_w, c.ki_w, p.r, p.b,
-                               a_max=a_max, alpha_max=alpha_max)
         self._source: str | None = None
         self.faults = FaultSchedule.of(sc).for_robot(robot_id)
         self._t_prev: float | None = None
@@ -152,32 +148,21 @@ class RobotCore:
         fresh = needed and neighbour is not None
         lost = self.neighbour_id is not None and k >= 1 and not fresh
         self.reference.neighbour_pose(neighbour if fresh else None)
-        ref = self.reference.at(t, fresh)
+        ref = self.reference.at(t, fresh, odo.v)
         x_e, y_e, phi_e = tracking_error((ref.x, ref.y, ref.phi), (odo.x, odo.y, odo.phi))
 
-        # torques
+        # torques: the controller's demand, the motor's peak, the limiter
         peak = p.motor_peak_torque
-        if sc.control.mode == "open_loop":
-            tau = sc.control.open_loop_torque if t < sc.control.open_loop_duration else 0.0
-            demand = (tau, tau)
-            inner = None
-            motion = Motion(odo.v, odo.omega, 0.0, odo.v, odo.omega)
-        else:
-            v_d, w_d = self.outer(x_e, y_e, phi_e, ref.v, ref.omega)
-            if self.limiter.governs_speed:  # a command whose turn would not fit: slower, same curvature
-                g = self.limiter.speed_scale(v_d, w_d, self.estimator.mu)
-                v_d, w_d = g * v_d, g * w_d
-            rebase = self._source is not None and ref.source != self._source
-            inner = self.inner(v_d, w_d, odo.v, odo.omega, dt, rebase=rebase)
-            demand = split_torques(inner.F, inner.tau_w, p.r, p.b)
-            motion = Motion(v_d, w_d, inner.a_w, odo.v, odo.omega)
+        rebase = self._source is not None and ref.source != self._source
+        ctl = self.controller.step(ControlInput(t=t, dt=dt, reference=ref, odometry=odo, error=(x_e, y_e, phi_e),
+                                                neighbour=neighbour if fresh else None, rebase=rebase))
+        demand = (ctl.tau_r, ctl.tau_l)
         raw = (clip(demand[0], peak), clip(demand[1], peak))
-        lim = self.limiter(*raw, mu_estimate=self.estimator.mu, motion=motion)
-        if inner is not None:
-            # a wheel cut by the motor's peak or by the limiter, in the direction it was cut
-            cut = (abs(demand[0]) > peak or lim.saturated_r, abs(demand[1]) > peak or lim.saturated_l)
-            sat = [(1 if d > out else -1) if c else 0 for d, out, c in zip(demand, (lim.tau_r, lim.tau_l), cut)]
-            self.inner.integrate(inner.v_e, inner.w_e, dt, sat[0], sat[1])
+        lim = self.limiter(*raw, mu_estimate=self.estimator.mu, motion=ctl.motion)
+        # a wheel cut by the motor's peak or by the limiter, in the direction it was cut (anti-windup)
+        cut = (abs(demand[0]) > peak or lim.saturated_r, abs(demand[1]) > peak or lim.saturated_l)
+        sat = [(1 if d > out else -1) if c else 0 for d, out, c in zip(demand, (lim.tau_r, lim.tau_l), cut)]
+        self.controller.after_limit(sat[0], sat[1], dt)
         if self.limiter.governs_speed:
             self._note_speed(t, self.reference.speed_scale)
         if sc.motor.model == "envelope":  # what the motors will deliver at the wheels' speed

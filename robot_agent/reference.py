@@ -186,7 +186,8 @@ class ReferenceGenerator:
 
     def __init__(self, scenario: Scenario, robot_id: int,
                  start: tuple[float, float, float] | None = None, predict_neighbour: bool = True,
-                 governor: Callable[[float, float], float] | None = None):
+                 governor: Callable[[float, float], float] | None = None,
+                 spacing: Callable[[float], float] | None = None):
         rb = scenario.robots
         self.robot_id = robot_id
         self.count = rb.count
@@ -201,12 +202,8 @@ class ReferenceGenerator:
         self.clock = ProfileClock(self.profile, governor) if governor is not None else None
         self.speed_scale = 1.0  # the governor's g of the last step
         self.neighbour_id = neighbour_of(rb.topology, rb.count, robot_id)
-        if self.neighbour_id is None:
-            self.offset = 0.0
-        elif self.topology == "ring" and robot_id == 1:
-            self.offset = (self.count - 1) * self.spacing  # the tail moved (N-1) delta ahead
-        else:
-            self.offset = -self.spacing
+        # the gap to the predecessor at a speed v (the controller's spacing policy; default delta)
+        self.gap: Callable[[float], float] = spacing if spacing is not None else (lambda v: self.spacing)
         self.last_neighbour: Pose | None = None
         self._extrap: tuple[float, tuple[float, float, float]] | None = None  # (t, pose) of the propagation
 
@@ -237,8 +234,20 @@ class ReferenceGenerator:
             self._extrap = (target, pose)
         return pose
 
-    def at(self, t: float, fresh: bool) -> Reference:
-        """Reference at time t; `fresh` says whether this step's neighbour pose arrived."""
+    def offset(self, v_self: float, v_r: float) -> float:
+        """How far along the neighbour's heading the reference sits: -gap(v_self) behind the
+        predecessor, or for a ring's leader (N-1) gaps ahead of the tail, at the feed-forward
+        speed v_r (with a speed-dependent gap, a measured speed here would close a positive
+        loop: a faster ring puts the leader's reference further ahead)."""
+        if self.neighbour_id is None:
+            return 0.0
+        if self.topology == "ring" and self.robot_id == 1:
+            return (self.count - 1) * self.gap(v_r)
+        return -self.gap(v_self)
+
+    def at(self, t: float, fresh: bool, v_self: float = 0.0) -> Reference:
+        """Reference at time t; `fresh` says whether this step's neighbour pose arrived;
+        v_self: the robot's own speed (for a speed-dependent spacing)."""
         if self.clock is None:
             v_r, w_r = self.profile.at(t)
             vx, vy, vphi = self.virtual.pose_at(t)
@@ -250,5 +259,5 @@ class ReferenceGenerator:
             vx, vy, vphi = self.virtual.pose_at(tau)
         if self.neighbour_id is None or t < self.coordination_start or self.last_neighbour is None:
             return Reference(vx, vy, vphi, v_r, w_r, "virtual")
-        x, y, phi = along_heading(self._neighbour_at(t, fresh), self.offset)
+        x, y, phi = along_heading(self._neighbour_at(t, fresh), self.offset(v_self, v_r))
         return Reference(x, y, phi, v_r, w_r, "neighbour" if fresh else "extrapolated")

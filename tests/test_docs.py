@@ -13,10 +13,22 @@ from tests.conftest import ROOT
 DOC = ROOT / "docs" / "scenarios.md"
 
 
+def _is_struct(t) -> bool:
+    return isinstance(t, type) and issubclass(t, msgspec.Struct)
+
+
 def _sections() -> list[tuple[str, type]]:
-    """(prefix, struct) of every table of keys: `sim.`, ..., and the list tables."""
-    out = [(f"{f.name}.", f.type) for f in msgspec.structs.fields(Scenario)
-           if isinstance(f.type, type) and issubclass(f.type, msgspec.Struct)]
+    """(prefix, struct) of every table of keys: `sim.`, ..., sections within sections
+    (`control.track.`), and the list tables."""
+    out = []
+
+    def walk(kind: type, prefix: str) -> None:
+        for f in msgspec.structs.fields(kind):
+            if _is_struct(f.type):
+                out.append((f"{prefix}{f.name}.", f.type))
+                walk(f.type, f"{prefix}{f.name}.")
+
+    walk(Scenario, "")
     return out + [("", Fault), ("", Patch)]
 
 
@@ -31,13 +43,23 @@ def _rows(text: str, heading: str) -> dict[str, list[str]]:
     return rows
 
 
-def test_every_scenario_key_is_in_docs_scenarios_md():
-    text = DOC.read_text()
-    missing = []
-    for f in msgspec.structs.fields(Scenario):
+def _keys(kind: type, prefix: str = "") -> list[str]:
+    """Dotted names of every leaf key under a struct (sections within sections included)."""
+    out = []
+    for f in msgspec.structs.fields(kind):
         t = f.type
         if isinstance(t, type) and issubclass(t, msgspec.Struct):
-            missing += [f"{f.name}.{g.name}" for g in msgspec.structs.fields(t) if f"`{f.name}.{g.name}`" not in text]
+            out += _keys(t, f"{prefix}{f.name}.")
+        elif prefix:
+            out.append(prefix + f.name)
+    return out
+
+
+def test_every_scenario_key_is_in_docs_scenarios_md():
+    text = DOC.read_text()
+    keys = _keys(Scenario)
+    assert "control.track.k_x" in keys and "limiter.mode" in keys
+    missing = [k for k in keys if f"`{k}`" not in text]
     assert not missing, f"undocumented scenario keys: {missing}"
 
 
@@ -50,7 +72,10 @@ def test_every_number_has_a_range_and_the_docs_print_it(prefix, kind):
     heading = {Fault: "### `[[faults]]`", Patch: "### `[[surface.patches]]`"}.get(kind, f"### [{prefix[:-1]}]")
     rows = _rows(DOC.read_text(), heading)
     wrong = {}
+    fields = {f.name: f.type for f in msgspec.structs.fields(kind)}
     for name in kind.__struct_fields__:
+        if _is_struct(fields[name]):
+            continue  # a section of its own, with its own table
         want = ranges.allowed(kind, name)
         cells = rows.get(prefix + name)
         if cells is None or (want and cells[1] != want):

@@ -63,7 +63,7 @@ def test_tracking_errors_decay_without_slip(omega):
     sc, res = _tracking(profile, limiter=False)
     tr = res.trace
     assert not tr["slipping"].any()
-    V = _lyapunov(tr["errors"], sc.control.k_y)
+    V = _lyapunov(tr["errors"], sc.control.track.k_y)
     # decreasing over windows (quantised encoders make single steps noisy) and to near zero
     windows = V[: 700].reshape(7, 100).mean(axis=1)
     assert np.all(np.diff(windows) < 0) or windows[-1] < 1e-6

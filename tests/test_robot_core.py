@@ -329,8 +329,8 @@ def sensors(k, th_r=0.0, th_l=0.0):
 
 def test_open_loop_schedule_through_the_limiter():
     for enabled, expect in ((False, 0.13), (True, P.tau_max(0.24))):
-        sc = scenario(robots={"count": 1}, control={"mode": "open_loop", "open_loop_torque": 0.13,
-                                                     "open_loop_duration": 0.5},
+        sc = scenario(robots={"count": 1}, control={"mode": "open_loop",
+                                                     "open_loop": {"torque": 0.13, "duration": 0.5}},
                       limiter={"enabled": enabled})
         core = RobotCore(sc, 1)
         outs = [core.step(sensors(k), None) for k in range(80)]
@@ -407,7 +407,7 @@ def test_integrator_frozen_while_saturated():
         ints, sat = [], []
         for k in range(300):
             out = core.step(sensors(k), None)
-            ints.append(core.inner.int_v)
+            ints.append(core.controller.inner.int_v)
             sat.append(out.status.saturated_r)
             assert abs(out.cmd.tau_r) <= (out.status.tau_limit if enabled else P.motor_peak_torque) + 1e-12
         results[enabled] = ints, sat
@@ -450,7 +450,7 @@ def closed_loop(profile, offset, limiter_on, T=8.0):
     for k in range(int(T / DT)):
         out = core.step(sensors(k, robot.th_r, robot.th_l), None)
         s = out.status
-        V.append(0.5 * (s.x_e ** 2 + s.y_e ** 2) + (1 - math.cos(s.phi_e)) / sc.control.k_y)
+        V.append(0.5 * (s.x_e ** 2 + s.y_e ** 2) + (1 - math.cos(s.phi_e)) / sc.control.track.k_y)
         outs.append(out)
         truth.append((robot.x, robot.y))
         robot.advance(out.cmd.tau_r, out.cmd.tau_l)
@@ -529,7 +529,7 @@ def test_reference_jump_is_not_differentiated_into_feed_forward():
         if k == 150:
             assert out.reference.source == "neighbour"
             assert out.status.x_e > 0.03  # the jump is there
-            assert abs(core.inner.a_v) < 0.5  # but not in the feed-forward
+            assert abs(core.controller.inner.a_v) < 0.5  # but not in the feed-forward
     assert abs(out.status.x_e) < 0.02  # and the feedback takes it up
 
 
