@@ -86,6 +86,13 @@ class Robots(_Section):
     first: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])  # leader [x, y, phi] when `start` is empty
     topology: Literal["ring", "chain"] = "ring"
     coordination_start: float = 3.0  # s; before it every robot tracks its own virtual reference
+    follow: Literal["auto", "heading", "path"] = "auto"  # reference behind the predecessor: along its heading (paper) or its path; auto = path if the profile turns
+
+    def follows_path(self, profile: "Profile") -> bool:
+        """Whether followers take their reference along the predecessor's path."""
+        if self.follow == "auto":
+            return any(w != 0.0 for w in profile.omega)
+        return self.follow == "path"
 
     RANGES = {"count": "[1, 10000]", "spacing": "[0, 100]", "start": "[-1e6, 1e6]", "first": "[-1e6, 1e6]",
               "coordination_start": f"[0, {MAX_TIME}]"}

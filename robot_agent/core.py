@@ -70,7 +70,8 @@ class RobotCore:
                                  initial_pose if initial_pose is not None else start, sc.control.velocity_window)
         if predict_neighbour is None:
             predict_neighbour = sc.control.neighbour_prediction
-        self.limiter = TorqueLimiter(p, sc.limiter)
+        # the odometry's velocities lag half their window; the torques hold for one period
+        self.limiter = TorqueLimiter(p, sc.limiter, horizon=self.dt * (0.5 * sc.control.velocity_window + 1.0))
         self.estimator = FrictionEstimator(sc, robot_id)
         governor = None
         if self.limiter.governs_speed:  # friction circle: the reference slows where a turn would not fit

@@ -111,6 +111,11 @@ class RollingForces:
         s = p.I_wy / p.r ** 2
         return -s * (dv0 + bdw0), -s * (dv0 - bdw0)
 
+    def yaw_acceleration(self, tau_r: float, tau_l: float, v: float, omega: float) -> float:
+        """domega/dt of the rolling robot under these torques."""
+        p = self.p
+        return (p.b * (tau_r - tau_l) / p.r - p.m_t * p.d * omega * v) / p.I_eff
+
     def forces(self, tau_r: float, tau_l: float, v: float, omega: float) -> tuple[float, float]:
         f_r, f_l = self.offsets(v, omega)
         return self.a * tau_r + self.c * tau_l + f_r, self.c * tau_r + self.a * tau_l + f_l
@@ -146,8 +151,11 @@ class RollingForces:
 
 
 class TorqueLimiter:
-    def __init__(self, params: RobotParams, config: LimiterConfig):
+    def __init__(self, params: RobotParams, config: LimiterConfig, horizon: float = 0.0):
+        """horizon [s]: how far ahead of the measured omega the turn may be by the end of the
+        control period (the odometry's lag plus the period; friction_circle only)."""
         self.params = params
+        self.horizon = horizon
         self.enabled = config.enabled
         self.safety = config.safety
         self.mode = config.mode
@@ -181,11 +189,16 @@ class TorqueLimiter:
             return 1.0
         return speed_scale(self.params, self.turn_share * self.circle_radius(mu_estimate), v, omega)
 
-    def lateral_share(self, motion: Motion) -> float:
-        """Lateral force per wheel [N] the commanded (or, if larger, the measured) turn needs."""
+    def lateral_share(self, motion: Motion, tau_r: float = 0.0, tau_l: float = 0.0) -> float:
+        """Lateral force per wheel [N] the turn needs: the commanded one, or, if larger, the
+        measured one with the yaw acceleration that the demanded torques would give (a hard
+        turn-in or turn-out asks for more d domega than the command's filtered rate says)."""
         p = self.params
         commanded = abs(motion.v * motion.omega + p.d * motion.domega)
-        measured = abs(motion.v_meas * motion.omega_meas)
+        v, w = motion.v_meas, motion.omega_meas
+        dw = self.rolling.yaw_acceleration(tau_r, tau_l, v, w)
+        w_ahead = w + dw * self.horizon  # the odometry's w lags, and w moves on during the period
+        measured = max(abs(v * w + p.d * dw), abs(v * w_ahead + p.d * dw))
         return 0.5 * p.m_t * max(commanded, measured)
 
     def __call__(self, tau_r: float, tau_l: float, mu_estimate: float | None = None,
@@ -207,7 +220,7 @@ class TorqueLimiter:
 
     def _circle(self, tau_r: float, tau_l: float, mu_estimate: float | None, motion: Motion | None) -> Limited:
         radius = self.circle_radius(mu_estimate)
-        q = self.lateral_share(motion) if motion is not None else 0.0
+        q = self.lateral_share(motion, tau_r, tau_l) if motion is not None else 0.0
         bound = math.sqrt(max(radius * radius - q * q, 0.0))  # longitudinal force left per wheel
         limit = bound / (self.rolling.a + self.rolling.c)  # as a torque, Eq. 4's way (equal torques)
         if not self.enabled:

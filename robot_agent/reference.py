@@ -6,7 +6,8 @@ the platoon spacing.
   integral of a piecewise-linear function); x, y by exact arcs over substeps of at most
   `MAX_SUBSTEP` seconds.
 * `VirtualReference`: that profile integrated from a start pose.
-* `ReferenceGenerator`: what one robot tracks at each step. Until
+* `ReferenceGenerator`: what one robot tracks at each step (with `robots.follow = path`, the
+  offsets below are measured along the predecessor's path instead, see `_along_path`). Until
   `robots.coordination_start` its own virtual reference (from its own start pose); after
   it, in a ring, robot i >= 2 tracks its predecessor's pose moved delta back along the
   predecessor's heading, and the leader tracks the tail's pose moved (N-1) delta AHEAD
@@ -40,6 +41,7 @@ from dataclasses import dataclass
 from protocol.messages import Pose
 from protocol.scenario import Scenario
 from robot_agent.odometry import arc_step
+from robot_agent.path import Polyline, curvature
 
 MAX_SUBSTEP = 0.002  # s, substep of the exact-arc integration of the reference
 
@@ -206,12 +208,26 @@ class ReferenceGenerator:
         self.gap: Callable[[float], float] = spacing if spacing is not None else (lambda v: self.spacing)
         self.last_neighbour: Pose | None = None
         self._extrap: tuple[float, tuple[float, float, float]] | None = None  # (t, pose) of the propagation
+        # robots.follow = path: the predecessor's path so far; a ring's leader: its own planned path
+        self.follow_path = rb.follows_path(scenario.profile) and self.neighbour_id is not None
+        self.history = Polyline()
+        self._planned: Polyline | None = None
+        self._tail_s: float | None = None  # where on the planned path the tail was last (ring leader)
+        if self.follow_path and self.topology == "ring" and robot_id == 1:
+            self._planned = planned_path(self.profile, start, max(scenario.sim.duration, self.profile.v.t[-1]) + 2.0)
 
     def neighbour_pose(self, neighbour: Pose | None) -> None:
         """Record a fresh neighbour pose (None: it is missing this step)."""
         if neighbour is not None:
             self.last_neighbour = neighbour
             self._extrap = None
+            if self.follow_path and self._planned is None:
+                self._remember(neighbour.t, neighbour.x, neighbour.y, neighbour.phi,
+                               curvature(neighbour.v, neighbour.omega))
+
+    def _remember(self, t: float, x: float, y: float, phi: float, kappa: float) -> None:
+        if not len(self.history) or t > self.history.t[-1]:
+            self.history.append(t, x, y, phi, kappa)
 
     def _neighbour_at(self, t: float, fresh: bool) -> tuple[float, float, float]:
         nb = self.last_neighbour
@@ -259,5 +275,51 @@ class ReferenceGenerator:
             vx, vy, vphi = self.virtual.pose_at(tau)
         if self.neighbour_id is None or t < self.coordination_start or self.last_neighbour is None:
             return Reference(vx, vy, vphi, v_r, w_r, "virtual")
+        source = "neighbour" if fresh else "extrapolated"
+        if self.follow_path:
+            return self._along_path(t, fresh, v_self, v_r, source)
         x, y, phi = along_heading(self._neighbour_at(t, fresh), self.offset(v_self, v_r))
-        return Reference(x, y, phi, v_r, w_r, "neighbour" if fresh else "extrapolated")
+        return Reference(x, y, phi, v_r, w_r, source)
+
+    def _along_path(self, t: float, fresh: bool, v_self: float, v_r: float, source: str) -> Reference:
+        """robots.follow = path: the point offset() from the neighbour measured along the path,
+        with the path's heading there and the feed-forward turn rate v_r * curvature there
+        (the predecessor's turn of gap / v earlier, not the profile's of now)."""
+        head = self._neighbour_at(t, fresh)
+        if self._planned is not None:  # ring leader: ahead of the tail along its own planned path
+            path = self._planned
+            if self._tail_s is None:  # first time: the whole path; then near the last match
+                self._tail_s = path.project(head[0], head[1], near=0.0, window=math.inf)
+            else:
+                self._tail_s = path.project(head[0], head[1], near=self._tail_s)
+            s_ref = self._tail_s + self.offset(v_self, v_r)
+        else:
+            if not fresh:  # the propagated pose continues the predecessor's path
+                w_prop = self.profile.at(self.clock.tau_of(t) if self.clock is not None else t)
+                self._remember(t, *head, curvature(*w_prop))
+            path = self.history
+            s_ref = path.distance_to_end(head[0], head[1]) + self.offset(v_self, v_r)
+            path.trim(s_ref - 1.0)
+        if s_ref > path.s_end and self._planned is None:  # between the last pose and the head
+            x0, y0 = path.x[-1], path.y[-1]
+            a = (s_ref - path.s_end) / max(path.distance_to_end(head[0], head[1]) - path.s_end, 1e-12)
+            x, y = x0 + a * (head[0] - x0), y0 + a * (head[1] - y0)
+            phi = path.phi[-1] + a * math.remainder(head[2] - path.phi[-1], 2.0 * math.pi)
+            kappa = path.kappa[-1]
+        else:
+            x, y, phi, kappa = path.at(s_ref)
+        return Reference(x, y, phi, v_r, v_r * kappa, source)
+
+
+def planned_path(profile: VelocityProfile, start: tuple[float, float, float], until: float,
+                 step: float = 0.01) -> Polyline:
+    """The profile's path from `start`, sampled every `step` seconds of profile time."""
+    path = Polyline()
+    ref = VirtualReference(profile, start)
+    n = int(math.ceil(until / step))
+    for i in range(n + 1):
+        t = i * step
+        x, y, phi = ref.pose_at(t)
+        if i == 0 or math.hypot(x - path.x[-1], y - path.y[-1]) > 1e-9:
+            path.append(t, x, y, phi, curvature(*profile.at(t)))
+    return path

@@ -55,9 +55,9 @@ def test_straight_line_is_eq4():
 
 def test_every_wheel_stays_inside_its_friction_circle():
     """Random turns and demands: the limited torques' rolling forces satisfy
-    F_i^2 + q^2 <= (safety mu N)^2, q = m_t |v w + d dw| / 2 of the commanded motion (or the
-    measured, if larger); a wheel that was cut sits on its circle, a wheel that was not keeps
-    its torque."""
+    F_i^2 + q^2 <= (safety mu N)^2, q = m_t |v w + d dw| / 2 of the commanded motion (or of
+    the measured one with the demanded torques' yaw acceleration, if larger); a wheel that
+    was cut sits on its circle, a wheel that was not keeps its torque."""
     rng = np.random.default_rng(7)
     cut_seen = 0
     for _ in range(400):
@@ -66,10 +66,12 @@ def test_every_wheel_stays_inside_its_friction_circle():
         v, w, dw = rng.uniform(-0.9, 0.9), rng.uniform(-2.0, 2.0), rng.uniform(-4.0, 4.0)
         vm, wm = v + rng.normal(0, 0.05), w + rng.normal(0, 0.1)
         radius = safety * MU * N
-        q = 0.5 * P.m_t * max(abs(v * w + P.d * dw), abs(vm * wm))
+        demand = rng.uniform(-0.13, 0.13, 2)
+        # the measured turn with the yaw acceleration the demanded torques give (rolling ODE)
+        dw_demand = (P.b * (demand[0] - demand[1]) / P.r - P.m_t * P.d * wm * vm) / P.I_eff
+        q = 0.5 * P.m_t * max(abs(v * w + P.d * dw), abs(vm * wm + P.d * dw_demand))
         if q >= radius:
             continue
-        demand = rng.uniform(-0.13, 0.13, 2)
         out = lim(*demand, motion=Motion(v, w, dw, vm, wm))
         forces = rolling_forces(out.tau_r, out.tau_l, vm, wm)
         for f, tau, d, cut in zip(forces, (out.tau_r, out.tau_l), demand, (out.saturated_r, out.saturated_l)):
