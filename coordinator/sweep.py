@@ -1,7 +1,9 @@
 """`platoon sweep`: the in-process loop over a grid of scenario values, for fast studies.
 
 No zenoh and no processes: the same cores stepped in one process, so a grid of dozens of
-runs takes seconds. Each row is the run's worst robot (largest encoder error).
+runs takes seconds. Each row is the run's worst robot (largest encoder error, spacing RMS,
+sideways position at the end), the total slip time and, for more than three robots, the
+string stability numbers of `platoon report` (recorder.report.string_stability).
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import math
 from coordinator.inprocess import run_inprocess
 from coordinator.scenarios import load_scenario
 from protocol.scenario import ScenarioError
+from recorder.report import string_stability
 
 
 def _grid(vary: list[str]) -> list[list[str]]:
@@ -37,25 +40,43 @@ def run(args) -> int:
                            disable=args.json or not console.is_terminal):
         res = run_inprocess(sc, trace=False).summary
         robots = res.rows()
-        rows.append({
+        row = {
             "set": combo,
             "max_encoder_error": max(r["encoder_minus_truth"] for r in robots),
             "max_spacing_rms": max((r["spacing_rms"] for r in robots if not math.isnan(r["spacing_rms"])),
                                    default=math.nan),
             "total_slip_time": sum(r["slip_time"] for r in robots),
             "failed": [r["id"] for r in robots if r["failed"]],
-        })
+            "max_drift": max(abs(r["truth_y"]) for r in robots),
+        }
+        ss = string_stability(res)
+        if ss is not None:
+            worst, at = ss.worst_amplification
+            row.update(string_ids=ss.ids, string_max=ss.max_error, string_rms=ss.rms_error,
+                       worst_amplification=worst, worst_amplification_robot=at,
+                       mean_amplification=ss.mean_amplification)
+        rows.append(row)
     if args.json:
         for row in rows:
             print(json.dumps(row))
         return 0
     table = Table(title=f"sweep of {args.scenario} ({len(rows)} runs, in-process)")
+    strings = any("string_rms" in row for row in rows)
     for col in ("values", "max |encoder - truth| [m]", "max spacing RMS [m]", "slip time, all robots [s]",
-                "failed robots"):
+                "max |y| at the end [m]", "failed robots") + (
+                    ("spacing RMS first / last follower [mm]", "amplification: worst (robot) / mean") if strings else ()):
         table.add_column(col)
     for row in rows:
-        table.add_row(" ".join(row["set"]) or "(as is)", f"{row['max_encoder_error']:.4f}",
-                      f"{row['max_spacing_rms']:.4f}", f"{row['total_slip_time']:.2f}",
-                      ", ".join(map(str, row["failed"])) or "none")
-    Console().print(table)
+        cells = [" ".join(row["set"]) or "(as is)", f"{row['max_encoder_error']:.4f}",
+                 f"{row['max_spacing_rms']:.4f}", f"{row['total_slip_time']:.2f}", f"{row['max_drift']:.4f}",
+                 ", ".join(map(str, row["failed"])) or "none"]
+        if strings:
+            if "string_rms" in row:
+                cells += [f"{1000 * row['string_rms'][0]:.2f} / {1000 * row['string_rms'][-1]:.2f}",
+                          f"x{row['worst_amplification']:.2f} ({row['worst_amplification_robot']}) / "
+                          f"x{row['mean_amplification']:.3f}"]
+            else:
+                cells += ["-", "-"]
+        table.add_row(*cells)
+    Console(width=None if Console().is_terminal else 170).print(table)
     return 0

@@ -12,6 +12,8 @@
 - `slip_speed.png`        slip speed of each wheel over time
 - `mu_estimate.png`       the online friction estimate against mu_nominal and the true mu
                           under the wheels (only when the estimate moved off the nominal)
+- `string_stability.png`  spacing error against robot index and its amplification from one
+                          follower to the next (runs with more than three robots)
 
 Figures are built with `matplotlib.figure.Figure` directly (no pyplot state), so this is
 safe to call from any thread and never opens a window.
@@ -417,6 +419,39 @@ def mu_estimate(data: "RunData", out: Path) -> Path | None:
     return _save(fig, out, "mu_estimate.png")
 
 
+# ---------------------------------------------------------------------------- string stability
+
+def string_stability_plot(data: "RunData", out: Path) -> Path | None:
+    """`string_stability.png`: max and RMS spacing error against robot index, and the
+    amplification from each follower to the next (runs with more than three robots)."""
+    from recorder.report import STRING_TOLERANCE, string_stability
+
+    ss = string_stability(data.summary)
+    if ss is None:
+        return None
+    fig = _figure(8.5, 6.0)
+    ax, ax2 = fig.subplots(2, 1, sharex=True)
+    ids = np.array(ss.ids)
+    ax.plot(ids, 1000 * np.array(ss.max_error), "o-", color=_colour(1), label="max |error|")
+    ax.plot(ids, 1000 * np.array(ss.rms_error), "s-", color=_colour(0), label="RMS")
+    ax.set_ylabel("spacing error [mm]")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"spacing error along the string ({data.scenario.robots.topology}) - {_subtitle(data)}",
+                 fontsize=10)
+    ax2.plot(ids[1:], ss.amp_max, "o-", color=_colour(1), label="max, robot i / robot i-1")
+    ax2.plot(ids[1:], ss.amp_rms, "s-", color=_colour(0), label="RMS, robot i / robot i-1")
+    ax2.axhline(1.0, color="k", linewidth=1.0, linestyle="--", label="1: no growth")
+    ax2.axhspan(1.0, STRING_TOLERANCE, color="0.85", alpha=0.5)
+    ax2.set_xlabel("robot (string order)")
+    ax2.set_ylabel("amplification [-]")
+    ax2.grid(alpha=0.3)
+    ax2.legend(fontsize=8)
+    ax2.set_xticks(ids if len(ids) <= 15 else ids[::max(1, len(ids) // 15)])
+    return _save(fig, out, "string_stability.png")
+
+
 def write_plots(data: "RunData", out: str | Path) -> list[Path]:
     """Write every figure into `out` (created); returns the paths written, in order."""
     out = Path(out)
@@ -430,5 +465,6 @@ def write_plots(data: "RunData", out: str | Path) -> list[Path]:
         torques(data, out),
         slip_speed(data, out),
         mu_estimate(data, out),
+        string_stability_plot(data, out),
     ]
     return [p for p in written if p is not None]

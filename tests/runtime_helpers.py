@@ -100,6 +100,7 @@ class Recorded:
         self.slipping = np.array([[any(w["slipping"] for w in r["wheels"]) for r in m["robots"]] for m in truth])
         self.x = np.array([[r["x"] for r in m["robots"]] for m in truth])  # axle midpoint, (steps, robots)
         self.y = np.array([[r["y"] for r in m["robots"]] for m in truth])
+        self.phi = np.array([[r["phi"] for r in m["robots"]] for m in truth])
         self.mu_true = np.array([[np.mean([w["mu"] for w in r["wheels"]]) for r in m["robots"]] for m in truth])
         n = len(self.robots)
         self.events = events(topics, ns)
