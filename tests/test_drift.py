@@ -1,0 +1,35 @@
+"""Why a slipping robot drifts sideways (docs/results.md, "The paper's drift"): only an
+asymmetry between its two tyres (or the floor under them) turns slip into heading, and the
+drift follows the sign of the grip difference."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coordinator.inprocess import run_inprocess
+from coordinator.scenarios import load_scenario
+
+
+def test_symmetric_tyres_on_a_uniform_floor_slip_straight():
+    sc = load_scenario("paper-single-unlimited", ["surface.wheel_grip_spread=0", "surface.variation=0"])
+    res = run_inprocess(sc)
+    assert res.trace["slipping"].any()  # it slides, 0.13 N m against a 0.092 N m limit
+    x, y, phi = res.trace["truth_pose"][-1, 0]
+    assert x > 2.0
+    assert abs(y) < 1e-9 and abs(phi) < 1e-9  # by symmetry: no yaw, no drift
+
+
+@pytest.mark.parametrize("seed", [1, 3, 4])  # seeds whose two tyres differ by more than 1 %
+def test_drift_follows_the_grip_difference(seed):
+    """The wheel that grips better pushes harder while both slide: a better right tyre
+    turns the robot left (y > 0 going +x). With the limit the same robot does not slide and
+    does not drift."""
+    sets = ["surface.wheel_grip_spread=0.3", "surface.variation=0"]
+    res = run_inprocess(load_scenario("paper-single-unlimited", sets, seed=seed))
+    g_r, g_l = res.world._grip[0]
+    y = res.trace["truth_pose"][-1, 0, 1]
+    assert abs(g_r - g_l) > 0.01
+    assert np.sign(y) == np.sign(g_r - g_l) and abs(y) > 0.005
+    limited = run_inprocess(load_scenario("paper-single", sets, seed=seed))
+    assert not limited.trace["slipping"].any()
+    assert abs(limited.trace["truth_pose"][-1, 0, 1]) < 1e-9
