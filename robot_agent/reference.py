@@ -38,10 +38,12 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from protocol.messages import Pose
 from protocol.scenario import Scenario
 from robot_agent.odometry import arc_step
-from robot_agent.path import Polyline, curvature
+from robot_agent.path import KAPPA_MIN_SPEED, Polyline, curvature
 
 MAX_SUBSTEP = 0.002  # s, substep of the exact-arc integration of the reference
 
@@ -132,22 +134,51 @@ class VirtualReference:
 
 
 class ProfileClock:
-    """Profile time tau for run time t: tau advances by g dt, g = governor(v(tau), omega(tau))
-    evaluated once per step (g of the previous step carries the clock to this one)."""
+    """Profile time tau for run time t: tau advances by g dt, g <= 1 evaluated once per step
+    (g of the previous step carries the clock to this one).
 
-    def __init__(self, profile: VelocityProfile, governor: Callable[[float, float], float]):
+    g = governor(v(tau), omega(tau)): the leader's own turn. With `span` (metres of path the
+    platoon covers behind its leader, a function of the speed), also the sharpest turn
+    anywhere on the profile's path within that span behind the leader's point, at the
+    platoon's common speed v(tau): a platoon that keeps its spacing moves at one speed, so it
+    must be slow enough for whichever member is on the tightest arc, not only the leader.
+    """
+
+    SAMPLE = 0.005  # s of profile time between the samples of the path's curvature
+
+    def __init__(self, profile: VelocityProfile, governor: Callable[[float, float], float],
+                 span: Callable[[float], float] | None = None, until: float = 0.0):
         self.profile = profile
         self.governor = governor
+        self.span = span
         self.t = 0.0
         self.tau = 0.0
-        self.g = governor(*profile.at(0.0))
+        if span is not None:
+            ts = np.arange(0.0, max(until, profile.v.t[-1]) + self.SAMPLE, self.SAMPLE)
+            v = np.array([profile.v(x) for x in ts])
+            w = np.array([profile.omega(x) for x in ts])
+            self._dist = np.array([profile.v.integral(0.0, x) for x in ts])
+            self._kappa = np.where(np.abs(v) > KAPPA_MIN_SPEED, np.abs(w) / np.maximum(np.abs(v), 1e-12), 0.0)
+        self.g = self._scale(0.0)
+
+    def _scale(self, tau: float) -> float:
+        v, w = self.profile.at(tau)
+        g = self.governor(v, w)
+        if self.span is not None:
+            d = self.profile.v.integral(0.0, tau)
+            lo, hi = np.searchsorted(self._dist, [d - self.span(v), d], side="left")
+            hi = min(max(hi, lo + 1), len(self._kappa))
+            kappa = float(self._kappa[lo:hi].max()) if hi > lo else 0.0
+            if kappa > 0.0:
+                g = min(g, self.governor(v, v * kappa))
+        return min(1.0, max(0.0, g))
 
     def at(self, t: float) -> tuple[float, float]:
         """(tau, g) at run time t (t non-decreasing)."""
         if t > self.t:
             self.tau += self.g * (t - self.t)
             self.t = t
-            self.g = min(1.0, max(0.0, self.governor(*self.profile.at(self.tau))))
+            self.g = self._scale(self.tau)
         return self.tau, self.g
 
     def tau_of(self, t: float) -> float:
@@ -201,11 +232,14 @@ class ReferenceGenerator:
         self.profile = VelocityProfile.from_scenario(scenario)
         start = start if start is not None else rb.start_poses()[robot_id - 1]
         self.virtual = VirtualReference(self.profile, start)
-        self.clock = ProfileClock(self.profile, governor) if governor is not None else None
-        self.speed_scale = 1.0  # the governor's g of the last step
         self.neighbour_id = neighbour_of(rb.topology, rb.count, robot_id)
         # the gap to the predecessor at a speed v (the controller's spacing policy; default delta)
         self.gap: Callable[[float], float] = spacing if spacing is not None else (lambda v: self.spacing)
+        self.clock = None
+        if governor is not None:  # slow for the tightest turn any member of the platoon is on
+            span = (lambda v: (self.count - 1) * self.gap(v)) if self.count > 1 else None
+            self.clock = ProfileClock(self.profile, governor, span, until=scenario.sim.duration)
+        self.speed_scale = 1.0  # the governor's g of the last step
         self.last_neighbour: Pose | None = None
         self._extrap: tuple[float, tuple[float, float, float]] | None = None  # (t, pose) of the propagation
         # robots.follow = path: the predecessor's path so far; a ring's leader: its own planned path

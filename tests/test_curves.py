@@ -60,7 +60,7 @@ def test_friction_circle_keeps_every_wheel_rolling_on_the_curve(runs):
     lowered = {e["robot"] for e in b.events if e["kind"] == "speed_lowered" and e["level"] == "warning"}
     assert lowered == {1, 2, 3}
     # and the tracking still reaches the end of the path
-    assert b.t[-1] == pytest.approx(14.0), "the recording must hold the whole run"
+    assert b.t[-1] == pytest.approx(load_scenario("curve-circle").sim.duration), "the recording must hold the whole run"
     ends = path_end_points("curve-circle")
     final = np.column_stack((b.x[-1], b.y[-1]))
     assert np.hypot(*(final - ends).T).max() < 0.02, (final, ends)

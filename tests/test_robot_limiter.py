@@ -169,19 +169,19 @@ def test_curve_in_process_governed_reference_stays_on_the_planned_path():
     """On `curve` with the friction circle the leader's reference is slowed where the arcs would
     not fit (a notice says so), but every reference point is still on the profile's path."""
     sc = load_scenario("curve", ['limiter.mode="friction_circle"'])
-    res = run_inprocess(sc, steps=600)
+    res = run_inprocess(sc, steps=800)  # the first arc, until the tail has left it
     kinds = [(rid, kind) for _, kind, rid, _ in res.events]
     assert (1, "speed_lowered") in kinds and (1, "speed_restored") in kinds
     assert res.summary.events["speed_lowered"] >= 3
     prof = VelocityProfile.from_scenario(sc)
     start = sc.robots.start_poses()[0]
     virtual = VirtualReference(prof, start)
-    path = np.array([virtual.pose_at(t) for t in np.arange(0.0, 6.0, 0.002)])[:, :2]
+    path = np.array([virtual.pose_at(t) for t in np.arange(0.0, 8.0, 0.002)])[:, :2]
     leader = res.robots[0]
     ref = leader.last.reference
     assert ref.source == "virtual"
-    # the reference at t = 6 s is behind the ungoverned one, and on the path
-    free = np.array(prof.advance(start, 0.0, 6.0)[:2])
+    # the reference at t = 8 s is behind the ungoverned one, and on the path
+    free = np.array(prof.advance(start, 0.0, 8.0)[:2])
     assert np.hypot(*(free - (ref.x, ref.y))) > 0.05
     assert np.min(np.hypot(path[:, 0] - ref.x, path[:, 1] - ref.y)) < 1e-3
     assert not res.trace["slipping"].any()
