@@ -53,6 +53,7 @@ class InProcessResult:
     world: WorldCore
     robots: list[RobotCore]
     events: list[tuple[int, str, int, str]] = field(default_factory=list)  # (step, kind, robot, why)
+    observations: list = field(default_factory=list)  # FrictionObservation of estimator.shared_map, in order
 
 
 def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
@@ -71,6 +72,7 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
     steps = sc.sim.steps if steps is None else steps
     faults = FaultSchedule.of(sc)
     events: list[tuple[int, str, int, str]] = []
+    observations: list = []
     active = np.ones(n, dtype=bool)
     held: list[list[CameraPoses]] = [[] for _ in ids]  # frames not yet handed to each robot
     poses_prev: list = [None] * n
@@ -131,6 +133,11 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
             status_err[i] = (out.status.x_e, out.status.y_e, out.status.phi_e)
             mu[i] = out.status.mu_estimate
         poses_prev = poses_now
+        for r in robots:  # estimator.shared_map: what the robot would publish, to every other robot
+            for obs in r.take_observations():
+                observations.append(obs)
+                for other in robots:
+                    other.on_friction(obs)
         truth_before = world.axle_pose().copy() if trace else None
         world.step(*failed_robot_torques(tau, active, world.wheel_rate, sc.params, sc.sim.failed_robot))
         if trace:
@@ -145,4 +152,4 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
             tr.slip_speed.append(np.asarray(world.wheels["slip_speed"]).copy())
             tr.mu_estimate.append(mu)
             tr.errors.append(status_err)
-    return InProcessResult(summary, tr.arrays(), world, robots, events)
+    return InProcessResult(summary, tr.arrays(), world, robots, events, observations)

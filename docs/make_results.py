@@ -14,13 +14,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ["paper-single", "paper-single-unlimited", "paper-platoon", "paper-platoon-unlimited",
-             "paper-platoon-conservative", "spill", "spill-adaptive", "low-friction", "low-friction-adaptive",
+             "paper-platoon-conservative", "spill", "spill-adaptive", "spill-shared", "low-friction", "low-friction-adaptive",
              "curve", "curve-unlimited", "curve-circle", "platoon-10", "platoon-10-unlimited"]
 PLOTS = {"paper-single": ["fig5a_position.png"], "paper-single-unlimited": ["fig5a_position.png", "slip_speed.png"],
          "paper-platoon": ["fig5b_x_positions.png", "fig5c_y_positions.png", "torques.png"],
          "paper-platoon-unlimited": ["fig5b_x_positions.png", "fig5c_y_positions.png", "torques.png",
                                      "spacing_errors.png", "slip_speed.png"],
-         "spill-adaptive": ["mu_estimate.png", "torques.png"], "low-friction-adaptive": ["mu_estimate.png"],
+         "spill-adaptive": ["mu_estimate.png", "torques.png"], "spill-shared": ["friction_map.png"], "low-friction-adaptive": ["mu_estimate.png"],
          "curve": ["xy_paths.png", "slip_speed.png"], "curve-circle": ["xy_paths.png", "torques.png"],
          "platoon-10": ["spacing_errors.png"], "platoon-10-unlimited": ["spacing_errors.png", "string_stability.png"]}
 

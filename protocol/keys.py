@@ -62,6 +62,11 @@ CHANNELS: tuple[Channel, ...] = (
             "v1 only: encoder pose estimate (now part of `state`).", versions=(1,)),
     Channel("robot/{id}/status", m.Status, "robot {id}", "recorder", "every step",
             "v1 only: controller status (now part of `state`).", versions=(1,)),
+    Channel("robot/{id}/friction", m.FrictionObservation, "robot {id} (estimator.shared_map)",
+            "every other robot, recorder", "a few per slide of its wheels",
+            "v2, estimator.shared_map: where the robot measured the floor's friction while its wheels "
+            "slid, and what it measured; the others add it to their friction map a few steps later "
+            "(robot_agent/friction_map.py).", versions=(2,)),
     Channel("world/truth", m.Truth, "world", "recorder, tools", "every step and the final state",
             "The true state of every robot and wheel (forces, slip)."),
     Channel("world/summary", m.WorldSummary, "world", "coordinator, recorder", "once, at the end",
@@ -127,6 +132,10 @@ class Keys:
 
     def state(self, rid: int | str) -> str:
         return self.key("robot/{id}/state", rid)
+
+    def friction(self, rid: int | str) -> str:
+        """`rid` "*" for every robot's."""
+        return self.key("robot/{id}/friction", rid)
 
     def cmd(self, rid: int | str) -> str:
         return self.key("robot/{id}/cmd", rid)

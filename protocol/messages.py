@@ -155,6 +155,22 @@ class State(Message):
         return Status(**{name: getattr(self, name) for name in Status.__struct_fields__})
 
 
+class FrictionObservation(Message):
+    """v2, estimator.shared_map: one slide sample of a robot's friction estimator, and where.
+
+    Published by the robot that measured it; every other robot adds it to its friction map
+    (robot_agent.friction_map) 5 control steps after `step` (`MAP_DELAY_STEPS`).
+    """
+
+    step: int  # control step the sample was accepted at
+    t: float  # time the sample's force window was centred on [s]
+    robot: int  # who measured it
+    x: float  # camera-aided axle position at t [m]
+    y: float
+    mu: float  # the friction measured
+    sigma: float  # its standard deviation
+
+
 class WheelTruth(Message):
     side: Literal["right", "left"]
     angle: float

@@ -198,8 +198,14 @@ class Estimator(_Section):
     gain: float = 0.2  # low-pass gain of each update
     camera_window: float = 0.2  # s of camera history used for the ground speed
     initial_mu: float = 0.0  # 0 = start from limiter.mu_nominal
+    shared_map: bool = False  # robots publish where they measured mu; the limit follows the shared map ahead of the robot
+    map_radius: float = 0.5  # m around a measurement that it speaks for
+    map_ttl: float = 60.0  # s after which a measurement is forgotten (its weight falls to 0)
+    map_lookahead: float = 0.3  # m ahead of the axle the limit looks for known low friction
+    map_margin: float = 0.06  # other robots' measurements are used this much lower (relative): tyres differ
 
-    RANGES = {"slip_threshold": "(0, 10]", "gain": "(0, 1]", "camera_window": "(0, 10]", "initial_mu": "[0, 2]"}
+    RANGES = {"slip_threshold": "(0, 10]", "gain": "(0, 1]", "camera_window": "(0, 10]", "initial_mu": "[0, 2]",
+              "map_radius": "(0, 100]", "map_ttl": "(0, 86400]", "map_lookahead": "[0, 100]", "map_margin": "[0, 0.5]"}
 
 
 class Motor(_Section):

@@ -14,6 +14,8 @@
                           under the wheels (only when the estimate moved off the nominal)
 - `string_stability.png`  spacing error against robot index and its amplification from one
                           follower to the next (runs with more than three robots)
+- `friction_map.png`      estimator.shared_map: where the robots measured mu, and the mu each
+                          limit used against position beside the true one
 
 Figures are built with `matplotlib.figure.Figure` directly (no pyplot state), so this is
 safe to call from any thread and never opens a window.
@@ -452,6 +454,70 @@ def string_stability_plot(data: "RunData", out: Path) -> Path | None:
     return _save(fig, out, "string_stability.png")
 
 
+# ---------------------------------------------------------------------------- shared friction map
+
+def friction_map(data: "RunData", out: Path) -> Path | None:
+    """`friction_map.png` (runs with estimator.shared_map): where the robots measured mu and
+    what, over their paths and the floor's patches; below, the mu each robot's limit used
+    against its position, beside the true mu under its wheels."""
+    if not data.friction:
+        return None
+    from matplotlib.patches import Rectangle
+
+    fig = _figure(9.0, 7.5)
+    ax, ax2 = fig.subplots(2, 1, height_ratios=[1.2, 1.0])
+    nominal = data.scenario.limiter.mu_nominal
+    xs = [s.x for s in data.robots.values() if len(s.x)]
+    ys = [s.y for s in data.robots.values() if len(s.y)]
+    lo_y = min(float(np.min(y)) for y in ys) - 0.3 if ys else -1.0
+    hi_y = max(float(np.max(y)) for y in ys) + 0.3 if ys else 1.0
+    for patch in data.scenario.surface.patches:
+        y0, y1 = max(patch.y_min, lo_y), min(patch.y_max, hi_y)
+        ax.add_patch(Rectangle((patch.x_min, y0), patch.x_max - patch.x_min, y1 - y0, color="0.85",
+                               zorder=0, label=f"patch, true mu {patch.mu_s:g}"))
+        ax2.axvspan(patch.x_min, patch.x_max, color="0.85", zorder=0)
+    for i, (rid, s) in enumerate(data.robots.items()):
+        if len(s.x):
+            d = _dec(len(s.x))
+            ax.plot(s.x[d], s.y[d], color=_colour(i), linewidth=0.8, alpha=0.6)
+        if len(s.status_t) and len(s.t):
+            xr = np.interp(s.status_t, s.t, s.x)
+            d = _dec(len(xr))
+            ax2.plot(xr[d], s.mu_estimate[d], color=_colour(i), linewidth=1.6, label=f"robot {rid}: mu of its limit")
+            true = np.min(s.mu_true, axis=1)
+            ok = true > 0
+            d = _dec(int(ok.sum()))
+            ax2.plot(s.x[ok][d], true[ok][d], color=_colour(i), linewidth=0.8, linestyle=":")
+    obs = data.friction
+    markers = "osd^v<>p*h"
+    ids = sorted({o.robot for o in obs})
+    sc = None
+    for j, rid in enumerate(ids):
+        mine = [o for o in obs if o.robot == rid]
+        sc = ax.scatter([o.x for o in mine], [o.y for o in mine], c=[o.mu for o in mine], cmap="viridis",
+                        vmin=0.0, vmax=nominal, marker=markers[j % len(markers)], s=36, edgecolors="k",
+                        linewidths=0.4, label=f"measured by robot {rid}", zorder=3)
+    if sc is not None:
+        fig.colorbar(sc, ax=ax, label="measured mu")
+    ax.set_ylim(lo_y, hi_y)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    ax.set_title(f"shared friction map: {len(obs)} measurements, radius {data.scenario.estimator.map_radius:g} m "
+                 f"- {_subtitle(data)}", fontsize=10)
+    ax2.axhline(nominal, color="k", linestyle="--", linewidth=1.0, label=f"mu_nominal = {nominal:g}")
+    if xs:
+        ax2.set_xlim(ax.get_xlim())
+    ax2.set_xlabel("x of the robot [m]")
+    ax2.set_ylabel("mu [-]")
+    ax2.grid(alpha=0.3)
+    ax2.legend(fontsize=8, loc="best")
+    ax2.set_title("the limit's mu against position (solid) and the true mu under the wheels (dotted)",
+                  fontsize=10)
+    return _save(fig, out, "friction_map.png")
+
+
 def write_plots(data: "RunData", out: str | Path) -> list[Path]:
     """Write every figure into `out` (created); returns the paths written, in order."""
     out = Path(out)
@@ -466,5 +532,6 @@ def write_plots(data: "RunData", out: str | Path) -> list[Path]:
         slip_speed(data, out),
         mu_estimate(data, out),
         string_stability_plot(data, out),
+        friction_map(data, out),
     ]
     return [p for p in written if p is not None]

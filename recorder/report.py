@@ -19,7 +19,7 @@ import numpy as np
 
 from protocol import codec
 from protocol.keys import Keys
-from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Event, Pose, State, Status, Truth
+from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Event, FrictionObservation, Pose, State, Status, Truth
 from protocol.scenario import Scenario, ScenarioError, from_json
 from recorder import integrity, reader
 from recorder.reader import RecordingError
@@ -98,6 +98,7 @@ class RunData:
     truncated: bool = False
     rejected: int = 0  # messages on the topics read that did not decode (skipped)
     notes: list[str] = field(default_factory=list)
+    friction: list[FrictionObservation] = field(default_factory=list)  # estimator.shared_map, in file order
 
     @property
     def name(self) -> str:
@@ -241,13 +242,15 @@ def load_run(path: str | Path) -> RunData:
     keys = Keys(ns)
     truth_topic, camera_topic, events_topic = keys.truth, keys.camera, keys.events
     pose_glob, status_glob, state_glob = keys.pose("*"), keys.status("*"), keys.state("*")  # v1, v1, v2
+    friction_glob = keys.friction("*")  # v2, estimator.shared_map
 
     # one pass over the file: decode into memory, in file order
     decoded: list[tuple[str, int, object]] = []
     rejected = 0
     events_glob = f"{keys.events}/*/*"  # v2: one events key per process
     for topic, _log, _pub, payload in reader.iter_messages(p, [truth_topic, camera_topic, events_topic, events_glob,
-                                                                pose_glob, status_glob, state_glob]):
+                                                                pose_glob, status_glob, state_glob,
+                                                                friction_glob]):
         try:
             if topic == truth_topic:
                 decoded.append(("truth", 0, codec.decode(payload, Truth)))
@@ -271,6 +274,8 @@ def load_run(path: str | Path) -> RunData:
                     decoded.append(("pose", rid, codec.decode(payload, Pose)))
                 elif topic.endswith("/status"):
                     decoded.append(("status", rid, codec.decode(payload, Status)))
+                elif topic.endswith("/friction"):
+                    decoded.append(("friction", rid, codec.decode(payload, FrictionObservation)))
         except codec.Rejected:
             rejected += 1
     truths = [m for kind, _, m in decoded if kind == "truth"]
@@ -292,6 +297,7 @@ def load_run(path: str | Path) -> RunData:
     L: dict[int, dict[str, list]] = {rid: {k: [] for k in ("truth", "enc", "cam", "status", "spacing")}
                                      for rid in ids}
     events: list[Event] = []
+    friction: list[FrictionObservation] = []
     for kind, rid, msg in decoded:
         if kind == "truth":
             summary.on_truth(msg)
@@ -331,12 +337,14 @@ def load_run(path: str | Path) -> RunData:
         elif kind == "event":
             summary.on_event(msg.kind, msg.robot)
             events.append(msg)
+        elif kind == "friction":
+            friction.append(msg)
 
     if hasattr(summary, "settle"):  # final positions at one common step, as `platoon run` prints them
         summary.settle()
     robots = {rid: _series(rid, L[rid]) for rid in ids}
     return RunData(path=p, scenario=sc, scenario_stored=stored, namespace=ns, summary=summary, robots=robots,
-                   events=events, truncated=s.truncated, rejected=rejected, notes=notes)
+                   events=events, truncated=s.truncated, rejected=rejected, notes=notes, friction=friction)
 
 
 def _arr(rows: list, width: int) -> np.ndarray:

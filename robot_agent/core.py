@@ -11,15 +11,17 @@ directly.
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
-from protocol.messages import CameraPoses, Cmd, Pose, Sensors, Status
+from protocol.messages import CameraPoses, Cmd, FrictionObservation, Pose, Sensors, Status
 from protocol.faults import FaultSchedule
 from protocol.scenario import Scenario
 from robot_agent.controller import tracking_error
 from robot_agent.controllers import ControlInput, make_controller
 from robot_agent.encoder import Encoder
 from robot_agent.estimator import FrictionEstimator
+from robot_agent.friction_map import FrictionMap, MapInbox
 from robot_agent.limiter import TorqueLimiter, clip
 from robot_agent.odometry import Odometry, wrap_angle
 from robot_agent.reference import Reference, ReferenceGenerator
@@ -70,13 +72,22 @@ class RobotCore:
                                  initial_pose if initial_pose is not None else start, sc.control.velocity_window)
         if predict_neighbour is None:
             predict_neighbour = sc.control.neighbour_prediction
+        est = sc.estimator
         # the odometry's velocities lag half their window; the torques hold for one period
-        self.limiter = TorqueLimiter(p, sc.limiter, horizon=self.dt * (0.5 * sc.control.velocity_window + 1.0))
+        self.limiter = TorqueLimiter(p, sc.limiter, horizon=self.dt * (0.5 * sc.control.velocity_window + 1.0),
+                                     adaptive=sc.limiter.adaptive or est.shared_map)
         self.estimator = FrictionEstimator(sc, robot_id)
+        # estimator.shared_map: the limit follows the platoon's map of mu ahead of the robot
+        self.map = (FrictionMap(sc.limiter.mu_nominal, est.map_radius, est.map_ttl, owner=robot_id,
+                                margin_others=est.map_margin) if est.shared_map else None)
+        self.inbox = MapInbox()
+        self.outbox: list[FrictionObservation] = []
+        self._odo_history: deque[tuple[float, float, float]] = deque(maxlen=200)  # (t, x, y) for the camera aid
+        self.mu_now = self.estimator.mu  # the mu the limit uses this step
         governor = None
         if self.limiter.governs_speed:  # friction circle: the reference slows where a turn would not fit
             def governor(v: float, w: float) -> float:
-                return self.limiter.speed_scale(v, w, self.estimator.mu)
+                return self.limiter.speed_scale(v, w, self.mu_now)
         self.controller = make_controller(sc, robot_id, governor)
         self.reference = ReferenceGenerator(sc, robot_id, start=start, predict_neighbour=predict_neighbour,
                                             governor=governor, spacing=self.controller.spacing)
@@ -128,6 +139,41 @@ class RobotCore:
                 f"robot {self.robot_id}: reference speed back to full after {t - t0:.2f} s "
                 f"(lowest {100 * low:.0f} %)")))
 
+    # ------------------------------------------------------------------ shared friction map
+    def on_friction(self, obs: FrictionObservation) -> None:
+        """Another robot's observation (estimator.shared_map); used MAP_DELAY_STEPS after it was made."""
+        if self.map is not None and obs.robot != self.robot_id:
+            self.inbox.put(obs)
+
+    def take_observations(self) -> list[FrictionObservation]:
+        """This robot's observations since the last call, for the shell to publish."""
+        out, self.outbox = self.outbox, []
+        return out
+
+    def position(self, t: float, odo) -> tuple[float, float, float]:
+        """Camera-aided pose: the newest camera fix moved on by the odometry since (the
+        odometry alone drifts when the wheels slide; the camera lags and is noisy)."""
+        fix = self.estimator.latest_fix()
+        if fix is None or not self._odo_history:
+            return odo.x, odo.y, odo.phi
+        tc, cx, cy, _ = fix
+        then = next((h for h in reversed(self._odo_history) if h[0] <= tc), self._odo_history[0])
+        return cx + odo.x - then[1], cy + odo.y - then[2], odo.phi
+
+    def _shared_mu(self, k: int, t: float, odo) -> float:
+        """Update the map (own new samples now, the others' when due) and read it ahead."""
+        self._odo_history.append((t, odo.x, odo.y))
+        for ts, x, y, mu, sigma in self.estimator.take_accepted():
+            obs = FrictionObservation(step=k, t=ts, robot=self.robot_id, x=x, y=y, mu=mu, sigma=sigma)
+            self.map.add(obs)
+            self.outbox.append(obs)
+        for obs in self.inbox.due(k):
+            self.map.add(obs)
+        if k % 100 == 0:
+            self.map.expire(t)
+        x, y, phi = self.position(t, odo)
+        return self.map.mu_ahead(x, y, phi, self.scenario.estimator.map_lookahead, t)
+
     # ------------------------------------------------------------------ inputs
     def on_camera(self, frame: CameraPoses) -> None:
         self.estimator.on_camera(frame)
@@ -143,6 +189,7 @@ class RobotCore:
                                    frozen=self._fault("freeze_encoder", t))
         odo = self.odometry.update(t, *counts)
         self.estimator.update(t, *self.encoder.angles(counts))
+        self.mu_now = self._shared_mu(k, t, odo) if self.map is not None else self.estimator.mu
 
         # reference
         needed = self.needs_neighbour(k)
@@ -159,7 +206,7 @@ class RobotCore:
                                                 neighbour=neighbour if fresh else None, rebase=rebase))
         demand = (ctl.tau_r, ctl.tau_l)
         raw = (clip(demand[0], peak), clip(demand[1], peak))
-        lim = self.limiter(*raw, mu_estimate=self.estimator.mu, motion=ctl.motion)
+        lim = self.limiter(*raw, mu_estimate=self.mu_now, motion=ctl.motion)
         # a wheel cut by the motor's peak or by the limiter, in the direction it was cut (anti-windup)
         cut = (abs(demand[0]) > peak or lim.saturated_r, abs(demand[1]) > peak or lim.saturated_l)
         sat = [(1 if d > out else -1) if c else 0 for d, out, c in zip(demand, (lim.tau_r, lim.tau_l), cut)]
@@ -179,7 +226,7 @@ class RobotCore:
             status=Status(step=k, t=t, tau_r_raw=raw[0], tau_l_raw=raw[1], tau_limit=lim.limit,
                           saturated_r=lim.saturated_r, saturated_l=lim.saturated_l,
                           encoder_r=counts[0], encoder_l=counts[1], x_e=x_e, y_e=y_e, phi_e=phi_e,
-                          mu_estimate=self.estimator.mu, x_ref=ref.x, y_ref=ref.y, phi_ref=wrap_angle(ref.phi),
+                          mu_estimate=self.mu_now, x_ref=ref.x, y_ref=ref.y, phi_ref=wrap_angle(ref.phi),
                           neighbour_lost=lost),
             reference=ref,
         )

@@ -151,6 +151,8 @@ class FrictionEstimator:
         self.sliding = (False, False)
         self.samples = 0
         self.last_sample: float | None = None
+        # accepted samples since take_accepted(): (t, x, y, mu, sigma), for a shared friction map
+        self.accepted: list[tuple[float, float, float, float, float]] = []
 
     @property
     def mu(self) -> float:
@@ -318,11 +320,33 @@ class FrictionEstimator:
                     continue
                 self._move(sample)
                 self.samples += 1
+                self._note_sample(0.5 * (t0 + t1), sample)
             else:
                 bound = abs(F) / self.N
                 if self.mean * (1.0 + RAISE_MARGIN) < bound < MU_MAX_FACTOR * self.mu_nominal:
                     self.mean += self.gain * UP_FRACTION * (bound - self.mean)
         self.sliding = (flags[0], flags[1])
+
+    def camera_position(self, t: float) -> tuple[float, float] | None:
+        """The camera's axle position at t, interpolated between frames (None without frames)."""
+        if not self._cam:
+            return None
+        cam = np.asarray(self._cam)
+        return float(np.interp(t, cam[:, 0], cam[:, 1])), float(np.interp(t, cam[:, 0], cam[:, 2]))
+
+    def latest_fix(self) -> tuple[float, float, float, float] | None:
+        """(capture time, x, y, phi) of the newest camera frame of this robot, or None."""
+        return self._cam[-1] if self._cam else None
+
+    def _note_sample(self, t: float, sample: float) -> None:
+        where = self.camera_position(t)
+        if where is not None:
+            self.accepted.append((t, where[0], where[1], sample, SAMPLE_REL * self.mu_nominal))
+
+    def take_accepted(self) -> list[tuple[float, float, float, float, float]]:
+        """The slide samples accepted since the last call, with where they were measured."""
+        out, self.accepted = self.accepted, []
+        return out
 
     def _slide_duration(self, wheel: int, sgn: float) -> float:
         start = end = self._evals[-1].t

@@ -151,15 +151,18 @@ class RollingForces:
 
 
 class TorqueLimiter:
-    def __init__(self, params: RobotParams, config: LimiterConfig, horizon: float = 0.0):
+    def __init__(self, params: RobotParams, config: LimiterConfig, horizon: float = 0.0,
+                 adaptive: bool | None = None):
         """horizon [s]: how far ahead of the measured omega the turn may be by the end of the
-        control period (the odometry's lag plus the period; friction_circle only)."""
+        control period (the odometry's lag plus the period; friction_circle only).
+        adaptive: use the estimate passed in (default: limiter.adaptive; a shared friction
+        map makes it true)."""
         self.params = params
         self.horizon = horizon
         self.enabled = config.enabled
         self.safety = config.safety
         self.mode = config.mode
-        self.adaptive = config.adaptive
+        self.adaptive = config.adaptive if adaptive is None else adaptive
         self.mu_nominal = config.mu_nominal
         self.above_nominal = config.adaptive_above_nominal
         self.turn_share = config.turn_share

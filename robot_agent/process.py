@@ -19,7 +19,7 @@ from protocol import codec
 from protocol.bus import Node, StopFlag
 from protocol.faults import FaultSchedule
 from protocol.limits import RunLimits
-from protocol.messages import CameraPoses, CameraRobot, Control, Pose, Sensors, State
+from protocol.messages import CameraPoses, CameraRobot, Control, FrictionObservation, Pose, Sensors, State
 from protocol.scenario import Scenario
 from protocol.shell import run_process
 from robot_agent.core import RobotCore
@@ -60,6 +60,10 @@ class RobotProcess:
         if self.nid is not None:
             node.subscribe(k.state(self.nid), State, self.on_neighbour, limits=self.limits)
             node.watch(k.alive("robot", self.nid), self.on_neighbour_alive)
+        self.pub_friction = None
+        if scenario.estimator.shared_map:  # what each robot measured of the floor, and where
+            self.pub_friction = node.publisher(k.friction(rid))
+            node.subscribe(k.friction("*"), FrictionObservation, self.on_friction, limits=self.limits)
 
     # ------------------------------------------------------------------ inputs
     # The step runs in whichever callback completes its inputs (usually the sensors'), on
@@ -87,6 +91,10 @@ class RobotProcess:
                 self.try_step()
         if why:
             self.node.reject(key, why)
+
+    def on_friction(self, msg: FrictionObservation, key: str) -> None:
+        with self.lock:  # used MAP_DELAY_STEPS after it was made, whenever it arrives before
+            self.core.on_friction(msg)
 
     def on_neighbour(self, msg: State, key: str) -> None:
         if self._link_down(None):
@@ -143,6 +151,9 @@ class RobotProcess:
         self.seq += 1
         for n in self.core.take_notices():  # e.g. the friction-circle limiter lowered the speed
             self.node.event(n.level, n.kind, n.message, robot=self.rid, step=k)
+        if self.pub_friction is not None:
+            for obs in self.core.take_observations():
+                self.pub_friction.put(codec.encode(obs))
 
     def _link_down(self, t: float | None) -> bool:
         """Whether a `link_loss` fault has this robot's link down now (wall clock, like a
