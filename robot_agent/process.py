@@ -93,6 +93,8 @@ class RobotProcess:
             self.node.reject(key, why)
 
     def on_friction(self, msg: FrictionObservation, key: str) -> None:
+        if self._link_down(None):
+            return  # link_loss fault: lost, like everything else it would hear
         with self.lock:  # used MAP_DELAY_STEPS after it was made, whenever it arrives before
             self.core.on_friction(msg)
 
