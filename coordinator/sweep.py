@@ -14,7 +14,6 @@ import math
 from coordinator.inprocess import run_inprocess
 from coordinator.scenarios import load_scenario
 from protocol.scenario import ScenarioError
-from recorder.report import string_stability
 
 
 def _grid(vary: list[str]) -> list[list[str]]:
@@ -31,6 +30,8 @@ def run(args) -> int:
     from rich.console import Console
     from rich.progress import track
     from rich.table import Table
+
+    from recorder.report import string_stability
 
     grid = _grid(args.vary)
     scenarios = [load_scenario(args.scenario, list(args.overrides) + combo, args.seed) for combo in grid]
