@@ -68,8 +68,9 @@ def grants(robots: int, topology: str = "ring") -> dict[str, Grant]:
     for rid in range(1, robots + 1):
         nid = _neighbour(topology, robots, rid)
         subscribe = (f"robot/{rid}/sensors", "sim/control") + ((f"robot/{nid}/state",) if nid else ())
+        subscribe += ("robot/*/friction",)  # estimator.shared_map: every robot hears every robot's
         out[identity_of("robot", rid)] = Grant(
-            publish=(f"robot/{rid}/state", f"events/robot/{rid}"), subscribe=subscribe,
+            publish=(f"robot/{rid}/state", f"robot/{rid}/friction", f"events/robot/{rid}"), subscribe=subscribe,
             tokens=(f"alive/robot/{rid}", f"ready/robot/{rid}"), watch=("alive/**",), query=("config",))
     return out
 
