@@ -70,6 +70,8 @@ class RobotProcess:
     # zenoh's receiving thread: no hand-off to another thread on the critical path. The
     # main thread only watches the neighbour timeout.
     def on_sensors(self, msg: Sensors, key: str) -> None:
+        if self.stop:
+            return  # closing: no step, no publication on a closing session
         if self._link_down(msg.t):
             return  # link_loss fault: lost, not queued
         with self.lock:
@@ -145,6 +147,8 @@ class RobotProcess:
         self.sensors = None
         self.answered_step = k
         self._play_faults(sensors.t)
+        if self.stop:
+            return  # stopped while stalled: nothing more goes out
         for frame in self.camera_frames(sensors):
             self.core.on_camera(frame)
         self.node.sim_time = sensors.t
@@ -209,7 +213,10 @@ class RobotProcess:
         return 0
 
     def close(self) -> None:
-        pass
+        """Wait for a step that is running in a callback to end (the session closes next)."""
+        self.stop.set()
+        with self.lock:
+            pass
 
 
 def run(args) -> int:
