@@ -11,13 +11,14 @@ schema names, timestamps = simulation time):
 - `NS/camera/poses`  -> `/foxglove/tf` (world -> robot_{id}/camera) and
                         `/foxglove/robot_{id}/camera_pose` (`foxglove.PoseInFrame`)
 
-The schemas below are written from Foxglove's published message definitions (field names
-as in foxglove/schemas `jsonschema/`); only the fields we fill are described in detail.
-Pure functions, no zenoh.
+The schemas are Foxglove's own (`foxglove_schemas/`, from @foxglove/schemas), and every
+message below validates against them (tested). Pure functions, no zenoh.
 """
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 from typing import NamedTuple
 
 import msgspec
@@ -37,118 +38,14 @@ BODY_SIZE = (0.25, 0.21, 0.08)
 BODY_OFFSET_X = 0.04
 
 # ---------------------------------------------------------------------------- schemas
-
-
-def _num(desc: str = "") -> dict:
-    return {"type": "number", "description": desc} if desc else {"type": "number"}
-
-
-TIME_SCHEMA = {
-    "type": "object", "title": "time",
-    "properties": {"sec": {"type": "integer", "minimum": 0},
-                   "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
-}
-DURATION_SCHEMA = {
-    "type": "object", "title": "duration",
-    "properties": {"sec": {"type": "integer"},
-                   "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
-}
-VECTOR3_SCHEMA = {
-    "title": "foxglove.Vector3", "type": "object",
-    "properties": {"x": _num("x coordinate length"), "y": _num("y coordinate length"),
-                   "z": _num("z coordinate length")},
-}
-QUATERNION_SCHEMA = {
-    "title": "foxglove.Quaternion", "type": "object",
-    "properties": {"x": _num(), "y": _num(), "z": _num(), "w": _num()},
-}
-COLOR_SCHEMA = {
-    "title": "foxglove.Color", "type": "object",
-    "properties": {"r": _num("red, 0..1"), "g": _num("green, 0..1"), "b": _num("blue, 0..1"),
-                   "a": _num("alpha, 0..1")},
-}
-POSE_SCHEMA = {
-    "title": "foxglove.Pose", "type": "object",
-    "properties": {"position": VECTOR3_SCHEMA, "orientation": QUATERNION_SCHEMA},
-}
-FRAME_TRANSFORM_SCHEMA = {
-    "title": "foxglove.FrameTransform",
-    "description": "A transform between two reference frames in 3D space",
-    "type": "object",
-    "properties": {
-        "timestamp": TIME_SCHEMA,
-        "parent_frame_id": {"type": "string", "description": "Name of the parent frame"},
-        "child_frame_id": {"type": "string", "description": "Name of the child frame"},
-        "translation": VECTOR3_SCHEMA,
-        "rotation": QUATERNION_SCHEMA,
-    },
-}
-FRAME_TRANSFORMS_SCHEMA = {
-    "title": "foxglove.FrameTransforms",
-    "description": "An array of FrameTransform messages",
-    "type": "object",
-    "properties": {"transforms": {"type": "array", "items": FRAME_TRANSFORM_SCHEMA}},
-}
-POSE_IN_FRAME_SCHEMA = {
-    "title": "foxglove.PoseInFrame",
-    "description": "A timestamped pose for an object or reference frame in 3D space",
-    "type": "object",
-    "properties": {
-        "timestamp": TIME_SCHEMA,
-        "frame_id": {"type": "string", "description": "Frame of reference for pose position and orientation"},
-        "pose": POSE_SCHEMA,
-    },
-}
-CUBE_PRIMITIVE_SCHEMA = {
-    "title": "foxglove.CubePrimitive", "type": "object",
-    "properties": {"pose": POSE_SCHEMA, "size": VECTOR3_SCHEMA, "color": COLOR_SCHEMA},
-}
-TEXT_PRIMITIVE_SCHEMA = {
-    "title": "foxglove.TextPrimitive", "type": "object",
-    "properties": {"pose": POSE_SCHEMA, "billboard": {"type": "boolean"}, "font_size": _num(),
-                   "scale_invariant": {"type": "boolean"}, "color": COLOR_SCHEMA, "text": {"type": "string"}},
-}
-_ANY_ARRAY = {"type": "array", "items": {"type": "object"}}
-SCENE_ENTITY_SCHEMA = {
-    "title": "foxglove.SceneEntity",
-    "description": "A visual element in a 3D scene",
-    "type": "object",
-    "properties": {
-        "timestamp": TIME_SCHEMA,
-        "frame_id": {"type": "string"},
-        "id": {"type": "string"},
-        "lifetime": DURATION_SCHEMA,
-        "frame_locked": {"type": "boolean"},
-        "metadata": {"type": "array", "items": {
-            "title": "foxglove.KeyValuePair", "type": "object",
-            "properties": {"key": {"type": "string"}, "value": {"type": "string"}}}},
-        "arrows": _ANY_ARRAY,
-        "cubes": {"type": "array", "items": CUBE_PRIMITIVE_SCHEMA},
-        "spheres": _ANY_ARRAY,
-        "cylinders": _ANY_ARRAY,
-        "lines": _ANY_ARRAY,
-        "triangles": _ANY_ARRAY,
-        "texts": {"type": "array", "items": TEXT_PRIMITIVE_SCHEMA},
-        "models": _ANY_ARRAY,
-    },
-}
-SCENE_UPDATE_SCHEMA = {
-    "title": "foxglove.SceneUpdate",
-    "description": "An update to the entities displayed in a 3D scene",
-    "type": "object",
-    "properties": {
-        "deletions": {"type": "array", "items": {
-            "title": "foxglove.SceneEntityDeletion", "type": "object",
-            "properties": {"timestamp": TIME_SCHEMA, "type": {"type": "integer", "enum": [0, 1]},
-                           "id": {"type": "string"}}}},
-        "entities": {"type": "array", "items": SCENE_ENTITY_SCHEMA},
-    },
-}
-
+#: Foxglove's official JSON Schemas, vendored from the npm package @foxglove/schemas 2.1.0
+#: (MIT, see foxglove_schemas/LICENSE): the same definitions Foxglove itself validates
+#: against, with their `required` lists, so the recording's channels say exactly what
+#: Foxglove expects.
+SCHEMA_DIR = Path(__file__).resolve().parent / "foxglove_schemas"
 SCHEMAS: dict[str, dict] = {
-    "foxglove.FrameTransforms": FRAME_TRANSFORMS_SCHEMA,
-    "foxglove.PoseInFrame": POSE_IN_FRAME_SCHEMA,
-    "foxglove.SceneUpdate": SCENE_UPDATE_SCHEMA,
+    f"foxglove.{name}": json.loads((SCHEMA_DIR / f"{name}.json").read_text())
+    for name in ("FrameTransforms", "PoseInFrame", "SceneUpdate")
 }
 
 # ---------------------------------------------------------------------------- helpers

@@ -52,7 +52,7 @@ def run_module(module: str, *args: str, timeout: float = 15.0) -> subprocess.Com
 
 KNOWN_KEYWORDS = {"type", "title", "description", "properties", "required", "items", "enum", "const",
                   "anyOf", "oneOf", "default", "minimum", "maximum", "$comment", "additionalProperties",
-                  "format", "$schema", "$id", "examples"}
+                  "format", "$schema", "$id", "examples", "contentEncoding"}
 TYPES = {"object", "array", "string", "number", "integer", "boolean", "null"}
 
 
