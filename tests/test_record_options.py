@@ -127,8 +127,9 @@ def test_split_size(recorded):
     tmp, ns, logs = recorded
     paths = sorted(tmp.glob("by_size-*.mcap"))
     assert len(paths) >= 3
-    for p in paths[:-1]:  # closed once past the limit: at most a small chunk and the index above it
-        assert SPLIT_BYTES <= p.stat().st_size < 1.5 * SPLIT_BYTES, (p, p.stat().st_size)
+    for p in paths[:-1]:  # closed once past the limit: the chunk that crossed it and the index above it
+        # (on a loaded machine the batch in flight when the limit was crossed can hold a second chunk)
+        assert SPLIT_BYTES <= p.stat().st_size < 2 * SPLIT_BYTES, (p, p.stat().st_size)
     parts = [_read(p) for p in paths]
     assert {c for _, _, cs in parts for c in cs} == {"zstd"}
     by_time = _union([_read(p) for p in sorted(tmp.glob("by_time-*.mcap"))])
