@@ -8,6 +8,7 @@ import subprocess
 import time
 
 import pytest
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from tests.conftest import free_port, platoon_cmd, run_platoon
@@ -35,12 +36,27 @@ def watch(port: int, want: set[str], seconds: float = 60):
     """Connect, subscribe to the `want` topics as they are advertised, collect until each has
     messages (or time is up). Returns (advertised {topic: channel}, {topic: [(ts, json)]}, times)."""
     advertised: dict[str, dict] = {}
-    by_sub: dict[int, str] = {}
     got: dict[str, list] = {}
     times: list[int] = []
     deadline = time.monotonic() + seconds
+
+    def done() -> bool:
+        return all(len(got.get(t, [])) >= 5 for t in want)
+
+    while time.monotonic() < deadline and not done():
+        try:
+            _watch_once(port, want, deadline, done, advertised, got, times)
+        except ConnectionClosed:  # the server drops a client that falls behind (a loaded machine): reconnect
+            continue
+        except OSError:  # the server is gone (the run ended): keep what was received
+            break
+    return advertised, got, times
+
+
+def _watch_once(port, want, deadline, done, advertised, got, times) -> None:
+    by_sub: dict[int, str] = {}
     with _connect(port) as ws:
-        while time.monotonic() < deadline and not all(len(got.get(t, [])) >= 5 for t in want):
+        while time.monotonic() < deadline and not done():
             try:
                 frame = ws.recv(timeout=1)
             except TimeoutError:
@@ -63,7 +79,6 @@ def watch(port: int, want: set[str], seconds: float = 60):
                 got.setdefault(by_sub[sid], []).append((ts, json.loads(frame[13:])))
             elif frame[0] == OP_TIME:
                 times.append(struct.unpack_from("<Q", frame, 1)[0])
-    return advertised, got, times
 
 
 def _check(advertised, got, times, ns: str, duration: float) -> None:
