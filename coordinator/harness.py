@@ -300,7 +300,7 @@ class Handle:
     # ------------------------------------------------------------------ cleanup
     def _stop_externals(self, grace: float) -> None:
         procs = [e.proc for e in self.external.values()]
-        _terminate(procs, grace)
+        terminate(procs, grace)
 
     def stop(self) -> None:
         """Stop everything this run started: SIGINT to `platoon run`, then the robots, then SIGKILL."""
@@ -310,7 +310,7 @@ class Handle:
                 self.proc.wait(STOP_GRACE)
             except subprocess.TimeoutExpired:
                 pass
-        _terminate([self.proc], 0.0)
+        terminate([self.proc], 0.0)
         self._stop_externals(grace=5.0)
         # the children stop by themselves once the coordinator's token is gone; make sure
         if not wait_for(lambda: not self.children(), 3.0):
@@ -338,7 +338,7 @@ class Handle:
                 f.close()
 
 
-def _terminate(procs: list[subprocess.Popen], grace: float) -> None:
+def terminate(procs: list[subprocess.Popen], grace: float = 0.0) -> None:
     """Wait `grace` s for the processes to end, then SIGTERM (3 s), then SIGKILL."""
     for sig, wait in ((None, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0)):
         alive = [p for p in procs if p.poll() is None]

@@ -48,11 +48,6 @@ _json_any = msgspec.json.Decoder()
 _enc = msgspec.json.Encoder()
 
 
-def message_type_for(keys: Keys, key: str) -> type[Message] | None:
-    """The wire type of a key expression under the namespace, or None when unknown."""
-    return keys.message_type(key)
-
-
 def _finite_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and value == value \
         and abs(value) != float("inf")
@@ -99,7 +94,7 @@ class Recorder:
         try:
             return self._types[key]
         except KeyError:
-            kind = self._types[key] = message_type_for(self.keys, key)
+            kind = self._types[key] = self.keys.message_type(key)
             return kind
 
     def wanted(self, topic: str) -> bool:

@@ -25,6 +25,7 @@ import yaml
 
 from coordinator.cli import build_parser
 from protocol.bus import DEFAULT_ENDPOINT
+from coordinator.harness import terminate
 from tests.conftest import ROOT, free_port
 from tests.runtime_helpers import read_mcap, wait_for
 
@@ -198,13 +199,7 @@ def test_compose_topology_runs_against_a_router(tmp_path):
         assert len(topics["platoon/world/truth"]) > 100
         assert {f"platoon/robot/{i}/state" for i in (1, 2, 3)} <= set(topics)
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        terminate(list(procs.values()))
         for f in logs.values():
             f.close()
 

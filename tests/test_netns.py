@@ -15,6 +15,7 @@ import pytest
 import zenoh
 
 from protocol.bus import BusOptions
+from coordinator.harness import terminate
 from tests.conftest import ROOT, free_port, wait_liveliness
 from tests.runtime_helpers import events, read_mcap
 
@@ -116,13 +117,7 @@ def test_robot_behind_a_cut_link_is_failed_alone_and_rejoins(tmp_path, mode, set
         assert {e["robot"] for e in evs if e["kind"] == "robot_failed"} == {2}, [e["message"] for e in evs]
         assert any(e["kind"] == "robot_rejoined" and e["robot"] == 2 for e in evs), [e["message"] for e in evs]
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        terminate(list(procs.values()))
         for f in logs.values():
             f.close()
         host.remove()

@@ -25,7 +25,7 @@ from protocol.keys import MESSAGE_TYPES
 from protocol.messages import CameraPoses, CameraRobot, Control, Pose, RobotTruth, Truth, WheelTruth
 from recorder import foxglove, reader
 from recorder.mcap_writer import RecordingWriter, inline_json_schema
-from recorder.process import Recorder, message_type_for
+from recorder.process import Recorder
 
 KEYS = Keys("platoon")
 
@@ -66,10 +66,10 @@ def key_for(pattern: str) -> str:
 
 def test_every_key_pattern_maps_to_its_type():
     for pattern, kind in MESSAGE_TYPES.items():
-        assert message_type_for(KEYS, key_for(pattern)) is kind
-    assert message_type_for(KEYS, "platoon/robot/2/x/pose") is None
-    assert message_type_for(KEYS, "platoon/robot/2") is None
-    assert message_type_for(KEYS, "other/sim/clock") is None
+        assert KEYS.message_type(key_for(pattern)) is kind
+    assert KEYS.message_type("platoon/robot/2/x/pose") is None
+    assert KEYS.message_type("platoon/robot/2") is None
+    assert KEYS.message_type("other/sim/clock") is None
 
 
 def test_round_trip_every_message_type_with_schemas_and_metadata(tmp_path):

@@ -56,7 +56,6 @@ class WorldProcess:
         self.cond = threading.Condition()
         self.started = threading.Event()
         self.paused = False
-        self.stopped_by_control = threading.Event()
         self.failed: dict[int, str] = {}
         k = node.keys
         self.pub_clock = node.publisher(k.clock, block=True)
@@ -105,7 +104,6 @@ class WorldProcess:
             elif msg.command == "resume":
                 self.paused = False
             elif msg.command == "stop":
-                self.stopped_by_control.set()
                 self.stop.set()
             self.cond.notify_all()
 
