@@ -32,6 +32,22 @@ REJECT_EVENTS_PER_KEY = 5
 TX_QUEUE_BATCHES = 16  # zenoh's tx queue for data, in 64 kB batches per link (zenoh's default: 2)  # rejected messages reported one by one per key; the rest only counted
 # publisher `express` (skip zenoh's batching queue); measured in docs/runtime.md
 EXPRESS = os.environ.get("PLATOON_ZENOH_EXPRESS", "0") == "1"
+#: zenoh's runtimes (receive, transmit, accept, network) handed over to one thread
+ONE_THREAD_RUNTIME = "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))"
+
+
+def use_one_zenoh_thread() -> None:
+    """Run this process's zenoh on one thread, unless ZENOH_RUNTIME says otherwise.
+
+    A robot steps inside the callback of its sensors and answers from there; with zenoh's
+    default runtimes the message comes in on one thread, goes out on another and both
+    wake per message. On one thread a step costs ~1.6 context switches instead of ~8, and
+    about 15 % less CPU (docs/runtime.md, "Where the time goes"). Safe only for processes
+    whose callbacks never block on the bus themselves (the world's and a robot's). Call
+    before the first session opens: zenoh reads the variable once.
+    """
+    os.environ.setdefault("ZENOH_RUNTIME", ONE_THREAD_RUNTIME)
+
 
 
 def _split_env(name: str) -> list[str]:
@@ -289,6 +305,29 @@ class BatchSubscriber:
         self._sub.undeclare()
 
 
+class QueuedSubscriber:
+    """A subscriber whose samples wait in a zenoh ring queue until `take()` (Node.subscribe_queued)."""
+
+    def __init__(self, node: "Node", key: str, kind, limits, capacity: int):
+        self._node, self._kind, self._limits = node, kind, limits
+        self._sub = node.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+
+    def take(self) -> list:
+        """(message, key) of every valid message queued since the last call, oldest first."""
+        out = []
+        while True:
+            sample = self._sub.try_recv()
+            if sample is None:
+                return out
+            keystr = str(sample.key_expr)
+            msg = self._node.validate(keystr, sample.payload.to_bytes(), self._kind, self._limits)
+            if msg is not None:
+                out.append((msg, keystr))
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
 class Node:
     """A process's presence on the bus: session, liveliness token, events, rejects.
 
@@ -391,6 +430,32 @@ class Node:
         self._declared.append(batch)
         return batch
 
+    def subscribe_queued(self, key: str, kind, limits=None, capacity: int = 256) -> "QueuedSubscriber":
+        """Receive `key` into zenoh's own queue, with no Python wake-up per message; `take()`
+        returns the valid ones that arrived since (bad ones counted like `subscribe`'s).
+
+        For an input that is read when something else arrives (a robot reads its ring
+        neighbour's state when its sensors come): the robot process wakes once per step,
+        not twice. The queue keeps the newest `capacity` messages and drops older ones.
+        """
+        sub = QueuedSubscriber(self, key, kind, limits, capacity)
+        self._declared.append(sub)
+        return sub
+
+    def validate(self, keystr: str, data: bytes, kind, limits):
+        """The decoded, range-checked message, or None (then counted and reported)."""
+        try:
+            msg = codec.decode(data, kind)
+        except codec.Rejected as exc:
+            self.reject(keystr, str(exc))
+            return None
+        if limits is not None:
+            why = limits.check(msg)
+            if why is not None:
+                self.reject(keystr, f"{kind.__name__}: {why}")
+                return None
+        return msg
+
     def subscribe(self, key: str, kind, handler: Callable, raw: bool = False, direct: bool = True,
                   limits=None):
         """Subscribe with validation: `handler(msg, key)` only ever sees a valid message.
@@ -408,17 +473,9 @@ class Node:
             if raw:
                 handler(data, keystr)
                 return
-            try:
-                msg = codec.decode(data, kind)
-            except codec.Rejected as exc:
-                self.reject(keystr, str(exc))
-                return
-            if limits is not None:
-                why = limits.check(msg)
-                if why is not None:
-                    self.reject(keystr, f"{kind.__name__}: {why}")
-                    return
-            handler(msg, keystr)
+            msg = self.validate(keystr, data, kind, limits)
+            if msg is not None:
+                handler(msg, keystr)
 
         sub = self.session.declare_subscriber(
             key, zenoh.handlers.Callback(callback, indirect=False) if direct else callback)

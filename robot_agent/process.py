@@ -24,6 +24,7 @@ from protocol.scenario import Scenario
 from protocol.shell import run_process
 from robot_agent.core import RobotCore
 
+NEIGHBOUR_POLL = 0.0002  # s between looks for a neighbour's state that sensors wait for
 STARVED_AFTER = 0.5  # s without sensors after which a jump ahead in steps is a rejoin, not a forgery
 
 
@@ -57,8 +58,10 @@ class RobotProcess:
         self.pub_state = node.publisher(k.state(rid))
         node.subscribe(k.sensors(rid), Sensors, self.on_sensors, limits=self.limits)
         node.subscribe(k.control, Control, self.on_control, limits=self.limits)
-        if self.nid is not None:
-            node.subscribe(k.state(self.nid), State, self.on_neighbour, limits=self.limits)
+        self.neighbour_queue = None
+        self.waiting_neighbour = False  # sensors pending, the neighbour's state not yet here
+        if self.nid is not None:  # read when the sensors come: one wake-up per step, not two
+            self.neighbour_queue = node.subscribe_queued(k.state(self.nid), State, limits=self.limits)
             node.watch(k.alive("robot", self.nid), self.on_neighbour_alive)
         self.pub_friction = None
         if scenario.estimator.shared_map:  # what each robot measured of the floor, and where
@@ -100,22 +103,23 @@ class RobotProcess:
         with self.lock:  # used MAP_DELAY_STEPS after it was made, whenever it arrives before
             self.core.on_friction(msg)
 
-    def on_neighbour(self, msg: State, key: str) -> None:
-        if self._link_down(None):
+    def take_neighbour(self) -> None:
+        """Move the neighbour's queued states into `neighbour_poses` (call with `lock` held)."""
+        if self.neighbour_queue is None:
             return
-        with self.lock:
-            k = self.answered_step + 1 if self.sensors is None else self.sensors.step
+        arrived = self.neighbour_queue.take()
+        if not arrived or self._link_down(None):
+            return  # link_loss fault: what arrived meanwhile is lost
+        k = self.answered_step + 1 if self.sensors is None else self.sensors.step
+        for msg, key in arrived:
             if not k - 1 <= msg.step <= k + 1:
-                why = f"neighbour state for step {msg.step} while this robot is at step {k}"
-            else:
-                why = None
-                self.neighbour_poses[msg.step] = msg.pose()
-                for old in [s for s in self.neighbour_poses if s < k - 1]:
-                    del self.neighbour_poses[old]
-                self.neighbour_alive = True
-                self.try_step()
-        if why and self.lockstep:
-            self.node.reject(key, why)
+                if self.lockstep:
+                    self.node.reject(key, f"neighbour state for step {msg.step} while this robot is at step {k}")
+                continue
+            self.neighbour_poses[msg.step] = msg.pose()
+            self.neighbour_alive = True
+        for old in [s for s in self.neighbour_poses if s < k - 1]:
+            del self.neighbour_poses[old]
 
     def on_control(self, msg: Control, key: str) -> None:
         if msg.command == "stop":
@@ -135,15 +139,18 @@ class RobotProcess:
             return
         k = sensors.step
         neighbour = None
+        self.take_neighbour()
         if self.core.needs_neighbour(k):
             failed = self.nid in sensors.failed
             if self.lockstep and not failed:
                 neighbour = self.neighbour_poses.get(k - 1)
                 if neighbour is None and self.neighbour_alive and not timed_out:
+                    self.waiting_neighbour = True  # the main thread looks for it
                     return  # wait for it (by step number: determinism)
             elif not self.lockstep and self.neighbour_poses:
                 neighbour = self.neighbour_poses[max(self.neighbour_poses)]
             self._report_neighbour(k, neighbour, failed)
+        self.waiting_neighbour = False
         self.sensors = None
         self.answered_step = k
         self._play_faults(sensors.t)
@@ -204,12 +211,14 @@ class RobotProcess:
                             robots=[CameraRobot(id=self.rid, x=f.x, y=f.y, phi=f.phi)]) for f in sensors.camera]
 
     def run(self) -> int:
-        """Watch the neighbour timeout until stopped (the steps run in the callbacks)."""
+        """Until stopped: step when a neighbour's state comes after the sensors it completes
+        (polled: rare, the state usually comes first), and watch the neighbour timeout
+        (the steps usually run in the sensors' callback)."""
         timeout = self.sc.sim.neighbour_timeout
-        while not self.stop.wait(0.05):
+        while not self.stop.wait(NEIGHBOUR_POLL if self.waiting_neighbour else 0.05):
             with self.lock:
-                if self.sensors is not None and time.monotonic() - self.waiting_since > timeout:
-                    self.try_step(timed_out=True)
+                if self.sensors is not None:
+                    self.try_step(timed_out=time.monotonic() - self.waiting_since > timeout)
         return 0
 
     def close(self) -> None:
