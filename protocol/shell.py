@@ -15,7 +15,7 @@ import threading
 import time
 from typing import Callable, Protocol
 
-from protocol.bus import BusOptions, Node, StopFlag
+from protocol.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread
 from protocol.scenario import Scenario, ScenarioError, expected_processes, from_json
 
 COORDINATOR_GRACE = 1.0  # s a missing coordinator token is tolerated (a blip is not a death)
@@ -64,6 +64,7 @@ def watch_coordinator(node: Node, stop: StopFlag, say: Callable[[str], None]) ->
 def run_process(args, role: str, rid: int, build: Callable[[Node, Scenario, StopFlag], Process]) -> int:
     """The whole life of a world or robot process; returns its exit status."""
     log = setup_logging(role, rid)
+    use_one_zenoh_thread()
     stop = StopFlag()
     try:
         node = Node(BusOptions.from_args(args), role, rid)
