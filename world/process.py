@@ -136,23 +136,38 @@ class WorldProcess:
             self.stop.set()
 
     # ------------------------------------------------------------------ outputs
-    def publish_state(self) -> None:
+    def observe(self) -> list:
+        """The camera frames due now: their fixes go into the sensors, the frames to the record."""
         t = self.step * self.dt
         self.node.sim_time = t
-        if self.step % CLOCK_EVERY == 0 or self.step >= self.sc.sim.steps:
-            self.pub_clock.put(codec.encode(Clock(step=self.step, t=t)))
-            self.published["sim/clock"] += 1
-        self.pub_truth.put(codec.encode(truth_message(self.core, self.step, t, self.ids, self.active)))
-        self.published["world/truth"] += 1
+        frames = []
         for frame, t_capture, poses in self.camera.poll(t, self.core.axle_pose()):
             self.camera_frame = frame
             msg = camera_message(frame, t, t_capture, self.ids, poses)
             msg.seq = self.camera_seq
             self.camera_seq += 1
-            self.pub_camera.put(codec.encode(msg))
-            self.published["camera/poses"] += 1
+            frames.append(msg)
             for i, r in enumerate(msg.robots):
                 self.pending_fixes[i].append(CameraFix(frame=frame, t_capture=t_capture, x=r.x, y=r.y, phi=r.phi))
+        return frames
+
+    def publish_record(self, frames: list) -> None:
+        """Clock, truth and camera frames: for the recorder, sent while the robots compute."""
+        t = self.step * self.dt
+        if self.step % CLOCK_EVERY == 0 or self.step >= self.sc.sim.steps:
+            self.pub_clock.put(codec.encode(Clock(step=self.step, t=t)))
+            self.published["sim/clock"] += 1
+        self.pub_truth.put(codec.encode(truth_message(self.core, self.step, t, self.ids, self.active)))
+        self.published["world/truth"] += 1
+        for msg in frames:
+            self.pub_camera.put(codec.encode(msg))
+            self.published["camera/poses"] += 1
+
+    def publish_step(self) -> None:
+        """Sensors first (the robots wait for them), then the record of the step."""
+        frames = self.observe()
+        self.publish_sensors()
+        self.publish_record(frames)
 
     def publish_sensors(self) -> None:
         t = self.step * self.dt
@@ -209,8 +224,7 @@ class WorldProcess:
 
     def run_lockstep(self, steps: int) -> None:
         while self.step < steps and not self.stop:
-            self.publish_state()
-            self.publish_sensors()
+            self.publish_step()
             self.wait_commands()
             if self.stop:
                 return
@@ -220,8 +234,7 @@ class WorldProcess:
         """Paced by the wall clock; the last command received is held (zero-order hold)."""
         t0 = time.monotonic()
         while self.step < steps and not self.stop:
-            self.publish_state()
-            self.publish_sensors()
+            self.publish_step()
             next_tick = t0 + (self.step + 1) * self.dt
             while not self.stop:
                 remaining = next_tick - time.monotonic()
@@ -257,7 +270,7 @@ class WorldProcess:
         else:
             self.run_realtime(steps)
         if self.step >= steps:
-            self.publish_state()  # the final state, step == steps
+            self.publish_record(self.observe())  # the final state, step == steps
         summary = self.summary(steps)
         self.pub_summary.put(codec.encode(summary))
         if summary.complete:
