@@ -78,6 +78,24 @@ EDGE_MARGIN = 0.25  # of the camera window: the slide must be seen this long bef
 RESIDUAL_MAX = 0.6  # counts; rms residual of the force fit above which a slide window is not used
 
 
+def _interp(ts: list[float], rows: list[list[float]], col: int) -> list[float]:
+    """rows[:, col] linearly interpolated at the increasing times ts (rows sorted by
+    rows[:, 0]; clamped at both ends, like numpy.interp)."""
+    out = []
+    j = 0
+    last = len(rows) - 1
+    for t in ts:
+        while j < last and rows[j + 1][0] <= t:
+            j += 1
+        t0, y0 = rows[j][0], rows[j][col]
+        if j == last or t <= t0:
+            out.append(y0)
+            continue
+        t1, y1 = rows[j + 1][0], rows[j + 1][col]
+        out.append(y0 + (y1 - y0) * (t - t0) / (t1 - t0))
+    return out
+
+
 def _quadratic_fit(ts: list[float], ys: list[float]) -> tuple[float, float, float]:
     """Least-squares y = c2 u^2 + c1 u + c0 with u = t - mean(t) (normal equations, Cramer)."""
     n = len(ts)
@@ -192,14 +210,19 @@ class FrictionEstimator:
                 q.popleft()
         while self._evals and self._evals[0].t < horizon:
             self._evals.popleft()
-        for tc, *_ in list(self._cam):
-            if self._evaluated_until < tc <= t:
-                self._evaluated_until = tc
-                ev = self._evaluate(tc)
-                if ev is not None:
-                    self._evals.append(ev)
-                    self.last_eval = ev
-                    self._learn()
+        due = []  # frames captured since the last evaluation, up to t (newest end: a few at most)
+        for frame in reversed(self._cam):
+            if frame[0] <= self._evaluated_until:
+                break
+            if frame[0] <= t:
+                due.append(frame[0])
+        for tc in reversed(due):
+            self._evaluated_until = tc
+            ev = self._evaluate(tc)
+            if ev is not None:
+                self._evals.append(ev)
+                self.last_eval = ev
+                self._learn()
 
     def record_torque(self, t: float, tau_r: float, tau_l: float) -> None:
         """The torques applied from step time t until the next step."""
@@ -208,31 +231,37 @@ class FrictionEstimator:
 
     # ------------------------------------------------------------------ slip
     def _evaluate(self, t_end: float) -> SlipEval | None:
+        """Slip of each wheel over the camera window ending at t_end (plain floats: ~10
+        frames, once per frame; numpy's per-call overhead would be most of the cost)."""
         enc_t0 = self._enc[0][0]
-        frames = [f for f in self._cam if t_end - self.camera_window - 1e-9 <= f[0] <= t_end and f[0] >= enc_t0]
+        lo = t_end - self.camera_window - 1e-9
+        frames = [f for f in self._cam if lo <= f[0] <= t_end and f[0] >= enc_t0]
         if len(frames) < MIN_FRAMES or frames[-1][0] - frames[0][0] < 0.5 * self.camera_window:
             return None
-        cam = np.asarray(frames)
-        ts = cam[:, 0]
-        u = ts - ts.mean()
-        S = float(u @ u)
+        n = len(frames)
+        ts = [f[0] for f in frames]
+        t_mean = sum(ts) / n
+        u = [tc - t_mean for tc in ts]
+        S = sum(x * x for x in u)
         if S <= 0:
             return None
 
-        def slope(q: np.ndarray) -> float:
-            return float(u @ (q - q.mean())) / S
+        def slope(q: list[float]) -> float:
+            q_mean = sum(q) / n
+            return sum(a * (b - q_mean) for a, b in zip(u, q)) / S
 
-        vx, vy, w = slope(cam[:, 1]), slope(cam[:, 2]), slope(cam[:, 3])
-        ph = float(cam[:, 3].mean())
+        phis = [f[3] for f in frames]
+        vx, vy, w = slope([f[1] for f in frames]), slope([f[2] for f in frames]), slope(phis)
+        ph = sum(phis) / n
         c, s = math.cos(ph), math.sin(ph)
         v, v_lat = c * vx + s * vy, -s * vx + c * vy
-        enc = np.asarray(self._enc_since(float(ts[0])))
-        rate_r = slope(np.interp(ts, enc[:, 0], enc[:, 1]))
-        rate_l = slope(np.interp(ts, enc[:, 0], enc[:, 2]))
+        enc = self._enc_since(ts[0])
+        rate_r = slope(_interp(ts, enc, 1))
+        rate_l = slope(_interp(ts, enc, 2))
         surf_r, surf_l = self.r * rate_r, self.r * rate_l
         ground_r, ground_l = v + self.b * w, v - self.b * w
         return SlipEval(
-            t=float(ts.mean()), slip_r=surf_r - ground_r, slip_l=surf_l - ground_l, v=v, v_lat=v_lat, omega=w,
+            t=t_mean, slip_r=surf_r - ground_r, slip_l=surf_l - ground_l, v=v, v_lat=v_lat, omega=w,
             sigma=self.noise_xy / math.sqrt(S),
             moving_r=max(abs(surf_r), abs(ground_r)) > V_MIN, moving_l=max(abs(surf_l), abs(ground_l)) > V_MIN)
 
@@ -307,9 +336,9 @@ class FrictionEstimator:
             if sliding:
                 if rms > RESIDUAL_MAX:
                     continue  # the force changed inside the window: part of it was not sliding
-                long = float(np.mean([abs(s) for s in slips]))
-                lat = float(np.mean([e.v_lat for e in window]))
-                lat2 = max(0.0, lat * lat - float(np.mean([e.sigma for e in window])) ** 2)
+                long = sum(abs(s) for s in slips) / len(slips)
+                lat = sum(e.v_lat for e in window) / len(window)
+                lat2 = max(0.0, lat * lat - (sum(e.sigma for e in window) / len(window)) ** 2)
                 if lat2 > long * long:
                     continue  # mostly lateral: the longitudinal force says little
                 sample = sgn * F / self.N * math.sqrt(1.0 + lat2 / (long * long))
