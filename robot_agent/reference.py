@@ -108,9 +108,13 @@ class VelocityProfile:
             return x, y, phi
         n = max(1, math.ceil((t1 - t0) / MAX_SUBSTEP - 1e-9))
         h = (t1 - t0) / n
+        V, W = self.v.antiderivative, self.omega.antiderivative
+        s_a, th_a = V(t0), W(t0)  # each substep boundary's integrals computed once, not twice
         for i in range(n):
-            a, b = t0 + i * h, t0 + (i + 1) * h
-            x, y, phi = arc_step(x, y, phi, self.v.integral(a, b), self.omega.integral(a, b))
+            b = t0 + (i + 1) * h
+            s_b, th_b = V(b), W(b)
+            x, y, phi = arc_step(x, y, phi, s_b - s_a, th_b - th_a)
+            s_a, th_a = s_b, th_b
         return x, y, phi
 
 
