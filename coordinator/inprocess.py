@@ -125,13 +125,14 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
             for note in r.take_notices():  # what the robot's shell would publish as events
                 events.append((k, note.kind, r.robot_id, note.message))
                 summary.on_event(note.kind, r.robot_id)
-            tau[i] = (out.cmd.tau_r, out.cmd.tau_l)
-            poses_now.append(out.pose)
-            summary.on_pose(i + 1, out.pose)
-            summary.on_status(i + 1, out.status)
-            limits[i] = out.status.tau_limit
-            status_err[i] = (out.status.x_e, out.status.y_e, out.status.phi_e)
-            mu[i] = out.status.mu_estimate
+            st = out.state  # what the robot would publish: cmd, pose and status in one
+            tau[i] = (st.tau_r, st.tau_l)
+            poses_now.append(st)
+            summary.on_pose(i + 1, st)
+            summary.on_status(i + 1, st)
+            limits[i] = st.tau_limit
+            status_err[i] = (st.x_e, st.y_e, st.phi_e)
+            mu[i] = st.mu_estimate
         poses_prev = poses_now
         for r in robots:  # estimator.shared_map: what the robot would publish, to every other robot
             for obs in r.take_observations():

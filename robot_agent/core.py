@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
-from protocol.messages import CameraPoses, Cmd, FrictionObservation, Pose, Sensors, Status
+from protocol.messages import CameraPoses, Cmd, FrictionObservation, Pose, Sensors, State, Status
 from protocol.faults import FaultSchedule
 from protocol.scenario import Scenario
 from robot_agent.controller import tracking_error
@@ -42,10 +42,23 @@ class Notice:
 
 @dataclass
 class StepOutput:
-    cmd: Cmd
-    pose: Pose
-    status: Status
+    """One step's answer: `state` is what goes on the wire (built once, as it is sent);
+    `cmd`, `pose` and `status` are its v1 parts, for in-process runners and tests."""
+
+    state: State
     reference: Reference  # what was tracked (diagnostics, not on the wire)
+
+    @property
+    def cmd(self) -> Cmd:
+        return self.state.cmd()
+
+    @property
+    def pose(self) -> Pose:
+        return self.state.pose()
+
+    @property
+    def status(self) -> Status:
+        return self.state.status()
 
 
 class RobotCore:
@@ -221,13 +234,13 @@ class RobotCore:
         self._source = ref.source
 
         out = StepOutput(
-            cmd=Cmd(step=k, t=t, tau_r=lim.tau_r, tau_l=lim.tau_l),
-            pose=Pose(step=k, t=t, x=odo.x, y=odo.y, phi=wrap_angle(odo.phi), v=odo.v, omega=odo.omega),
-            status=Status(step=k, t=t, tau_r_raw=raw[0], tau_l_raw=raw[1], tau_limit=lim.limit,
-                          saturated_r=lim.saturated_r, saturated_l=lim.saturated_l,
-                          encoder_r=counts[0], encoder_l=counts[1], x_e=x_e, y_e=y_e, phi_e=phi_e,
-                          mu_estimate=self.mu_now, x_ref=ref.x, y_ref=ref.y, phi_ref=wrap_angle(ref.phi),
-                          neighbour_lost=lost),
+            state=State(step=k, t=t, tau_r=lim.tau_r, tau_l=lim.tau_l,
+                        x=odo.x, y=odo.y, phi=wrap_angle(odo.phi), v=odo.v, omega=odo.omega,
+                        tau_r_raw=raw[0], tau_l_raw=raw[1], tau_limit=lim.limit,
+                        saturated_r=lim.saturated_r, saturated_l=lim.saturated_l,
+                        encoder_r=counts[0], encoder_l=counts[1], x_e=x_e, y_e=y_e, phi_e=phi_e,
+                        mu_estimate=self.mu_now, x_ref=ref.x, y_ref=ref.y, phi_ref=wrap_angle(ref.phi),
+                        neighbour_lost=lost),
             reference=ref,
         )
         self.last = out

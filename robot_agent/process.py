@@ -19,7 +19,7 @@ from protocol import codec
 from protocol.bus import Node, StopFlag
 from protocol.faults import FaultSchedule
 from protocol.limits import RunLimits
-from protocol.messages import CameraPoses, CameraRobot, Control, FrictionObservation, Pose, Sensors, State
+from protocol.messages import CameraPoses, CameraRobot, Control, FrictionObservation, Sensors, State
 from protocol.scenario import Scenario
 from protocol.shell import run_process
 from robot_agent.core import RobotCore
@@ -41,7 +41,7 @@ class RobotProcess:
         self.limits = RunLimits.from_scenario(scenario)
         self.lock = threading.RLock()  # held while a step runs: one step at a time, whichever thread
         self.sensors: Sensors | None = None  # the newest sensors not yet answered
-        self.neighbour_poses: dict[int, Pose] = {}  # step -> pose, only steps k-1 and k kept
+        self.neighbour_poses: dict[int, State] = {}  # step -> its state (read as a Pose), steps k-1 and k kept
         self.answered_step = -1
         self.waiting_since = 0.0
         self.last_sensors = time.monotonic()
@@ -116,7 +116,7 @@ class RobotProcess:
                 if self.lockstep:
                     self.node.reject(key, f"neighbour state for step {msg.step} while this robot is at step {k}")
                 continue
-            self.neighbour_poses[msg.step] = msg.pose()
+            self.neighbour_poses[msg.step] = msg  # a State has every field of a Pose
             self.neighbour_alive = True
         for old in [s for s in self.neighbour_poses if s < k - 1]:
             del self.neighbour_poses[old]
@@ -160,7 +160,8 @@ class RobotProcess:
             self.core.on_camera(frame)
         self.node.sim_time = sensors.t
         out = self.core.step(sensors, neighbour)
-        self.pub_state.put(codec.encode(State.from_parts(out.cmd, out.pose, out.status, self.seq)))
+        out.state.seq = self.seq
+        self.pub_state.put(codec.encode(out.state))
         self.seq += 1
         for n in self.core.take_notices():  # e.g. the friction-circle limiter lowered the speed
             self.node.event(n.level, n.kind, n.message, robot=self.rid, step=k)
@@ -193,7 +194,7 @@ class RobotProcess:
             elif fault.kind == "slow" and fault.holds(t):
                 time.sleep(fault.delay)
 
-    def _report_neighbour(self, k: int, neighbour: Pose | None, failed: bool) -> None:
+    def _report_neighbour(self, k: int, neighbour: State | None, failed: bool) -> None:
         if neighbour is None and not self.neighbour_lost_reported:
             self.neighbour_lost_reported = True
             why = "the world lists it as failed" if failed else "no pose from it"
