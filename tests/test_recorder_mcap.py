@@ -289,3 +289,104 @@ def test_bad_files(tmp_path):
         reader.read_scenario(tmp_path / "empty.mcap")
     with pytest.raises(reader.RecordingError, match="directory"):
         reader.summary(tmp_path)
+
+
+def _drive(w, mcap_writer=None):
+    """The same calls on a RecordingWriter `w` and (optionally) on mcap's own Writer: channels
+    registered mid-chunk and after the last message, metadata between chunks, size-based and
+    flush-based chunk ends, an empty flush. Returns what was written, per topic."""
+    ids: dict[str, int] = {}
+    sent: dict[str, list] = {}
+
+    def put(topic, log, pub, data, schema):
+        w.write(topic, log, pub, data, "s." + topic.rsplit("/", 1)[-1], schema)
+        sent.setdefault(topic, []).append((log, pub, data))
+        if mcap_writer is not None:
+            if topic not in ids:
+                blob = json.dumps(schema, separators=(",", ":")).encode()
+                if blob not in sids:
+                    sids[blob] = mcap_writer.register_schema("s." + topic.rsplit("/", 1)[-1], "jsonschema", blob)
+                sid = sids[blob]
+                ids[topic] = mcap_writer.register_channel(topic, "json", sid, {})
+            mcap_writer.add_message(ids[topic], log, data, pub, len(sent[topic]) - 1)
+
+    sids: dict[bytes, int] = {}
+    both = [w] + ([mcap_writer] if mcap_writer is not None else [])
+    for x in both:
+        x.add_metadata("recording", {"namespace": "platoon"})
+    for n in range(600):
+        topic = ("platoon/robot/%d/state" % (n % 3 + 1)) if n % 5 else "platoon/world/truth"
+        schema = {"type": "object", "title": topic.rsplit("/", 1)[-1]}
+        put(topic, 10_000_000 * (n // 5) + (7 if n == 13 else 0), 1_700_000_000_000_000_000 + n,
+            b'{"n":%d,"pad":"%s"}' % (n, b"x" * (n % 97)), schema)
+        if n in (100, 101, 350):
+            for x in both:
+                x.flush()
+        if n == 200:
+            for x in both:
+                x.add_metadata("scenario", {"json": "{}"})
+    return sent
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_writer_makes_the_file_mcaps_writer_makes(tmp_path, compression):
+    """The lean writer's file is byte for byte mcap's Writer's for the same calls."""
+    from mcap.writer import Writer
+
+    from recorder.mcap_writer import COMPRESSIONS, LIBRARY
+
+    ours = tmp_path / "ours.mcap"
+    theirs = tmp_path / "theirs.mcap"
+    with open(theirs, "wb") as f:
+        ref = Writer(f, chunk_size=4096, compression=COMPRESSIONS[compression])
+        ref.start(profile="", library=LIBRARY)
+        w = RecordingWriter(ours, flush_interval=0, chunk_size=4096, compression=compression)
+        _drive(w, ref)
+        w.close()
+        ref.finish()
+    assert ours.read_bytes() == theirs.read_bytes()
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_writer_round_trip_with_crcs_and_cut(tmp_path, compression):
+    """mcap's reader with CRC validation reads back exactly what went in; a copy cut
+    anywhere reads (with recorder.reader) exactly the messages of its complete chunks."""
+    from mcap.reader import make_reader
+
+    path = tmp_path / "w.mcap"
+    w = RecordingWriter(path, flush_interval=0, chunk_size=4096, compression=compression)
+    sent = _drive(w)
+    w.close()
+    with open(path, "rb") as f:
+        r = make_reader(f, validate_crcs=True)
+        got: dict[str, list] = {}
+        seqs: dict[str, list] = {}
+        for _, channel, message in r.iter_messages(log_time_order=False):
+            got.setdefault(channel.topic, []).append((message.log_time, message.publish_time, message.data))
+            seqs.setdefault(channel.topic, []).append(message.sequence)
+        assert got == sent
+        assert all(s == list(range(len(s))) for s in seqs.values())
+        summary = r.get_summary()
+        assert summary.statistics.message_count == sum(map(len, sent.values()))
+        assert summary.statistics.chunk_count == len(summary.chunk_indexes) > 4
+        assert all(ci.compression == ("" if compression == "none" else compression) for ci in summary.chunk_indexes)
+        counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+        assert counts == {t: len(v) for t, v in sent.items()}
+        assert set(r.get_summary().metadata_indexes[i].name for i in range(2)) == {"recording", "scenario"}
+    in_order = list(reader.iter_messages(path))
+    data = path.read_bytes()
+    with open(path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    cut = tmp_path / "cut.mcap"
+    whole = 0  # messages in the chunks before the one cut
+    for ci in chunks:
+        for end in (ci.chunk_start_offset + 1, ci.chunk_start_offset + ci.chunk_length // 2,
+                    ci.chunk_start_offset + ci.chunk_length - 1):
+            cut.write_bytes(data[:end])
+            assert list(reader.iter_messages(cut)) == in_order[:whole]
+            assert reader.summary(cut).truncated
+        cut.write_bytes(data[:ci.chunk_start_offset + ci.chunk_length])
+        msgs = list(reader.iter_messages(cut))
+        assert len(msgs) > whole and msgs == in_order[:len(msgs)]
+        whole = len(msgs)
+    assert whole == len(in_order)
