@@ -23,19 +23,36 @@ class Completeness:
         self.truth_steps: set[int] = set()
 
     def on_message(self, key: str, msg) -> None:
-        if isinstance(msg, State):
+        fn = self.handler(key, type(msg))
+        if fn is not None:
+            fn(msg)
+
+    def handler(self, key: str, kind: type):
+        """What counts a message of type `kind` on `key` (`fn(msg)`), or None when it is
+        not counted; made once per key by the recorder."""
+        received = self.received
+        if issubclass(kind, State):
             rid = Keys.robot_id(key)
-            if rid is not None:
-                self.state_seqs.setdefault(rid, set()).add(msg.seq)
-        elif isinstance(msg, Truth):
-            self.received["world/truth"] += 1
-            self.truth_steps.add(msg.step)
-        elif isinstance(msg, CameraPoses):
-            self.received["camera/poses"] += 1
-        elif isinstance(msg, Clock):
-            self.received["sim/clock"] += 1
-        elif isinstance(msg, Sensors):
-            self.received["robot/{id}/sensors"] += 1
+            if rid is None:
+                return None
+            seqs = self.state_seqs
+
+            def state(msg: State) -> None:
+                seqs.setdefault(rid, set()).add(msg.seq)
+            return state
+        if issubclass(kind, Truth):
+            steps = self.truth_steps
+
+            def truth(msg: Truth) -> None:
+                received["world/truth"] += 1
+                steps.add(msg.step)
+            return truth
+        for cls, name in ((CameraPoses, "camera/poses"), (Clock, "sim/clock"), (Sensors, "robot/{id}/sensors")):
+            if issubclass(kind, cls):
+                def count(msg, name=name) -> None:
+                    received[name] += 1
+                return count
+        return None
 
     def report(self, summary: WorldSummary | None, wanted=None, robots: int | None = None) -> dict:
         """{"missing": {channel: n}, "missing_total", "world_summary", "complete", ...}.

@@ -16,6 +16,7 @@ message below validates against them (tested). Pure functions, no zenoh.
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -63,15 +64,15 @@ def colour(rid: int, alpha: float = 1.0) -> dict:
     return {"r": r, "g": g, "b": b, "a": alpha}
 
 
+def _ns(t: float) -> int:
+    """Simulation time [s] -> ns, clamped to 0 .. 9.2e9 s (the recorder's log-time range)."""
+    return round(min(t, 9.2e9) * 1e9) if t > 0 else 0
+
+
 def stamp(t: float) -> dict:
     """Foxglove time {sec, nsec} of a simulation time in seconds (clamped at 0)."""
-    ns = max(0, int(round(t * 1e9)))
+    ns = _ns(t)
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
-def yaw_quaternion(phi: float) -> dict:
-    """Rotation about z by `phi` [rad] as a quaternion {x, y, z, w}."""
-    return {"x": 0.0, "y": 0.0, "z": math.sin(phi / 2.0), "w": math.cos(phi / 2.0)}
 
 
 def frame_id(rid: int, source: str) -> str:
@@ -83,14 +84,44 @@ def pose_topic(rid: int, source: str) -> str:
     return f"{PREFIX}robot_{rid}/{source}_pose"
 
 
-def transform(t: float, child: str, x: float, y: float, phi: float) -> dict:
-    return {"timestamp": stamp(t), "parent_frame_id": WORLD_FRAME, "child_frame_id": child,
-            "translation": {"x": x, "y": y, "z": 0.0}, "rotation": yaw_quaternion(phi)}
+# The per-step messages are filled into byte templates: the numbers of one pose go through
+# msgspec in one call (so they read exactly as msgspec writes them) and are spliced in,
+# instead of building nested dicts per message. Key order and bytes are what encoding the
+# dicts gave (tested), yaw as the quaternion {0, 0, sin(phi/2), cos(phi/2)}.
+_numbers = msgspec.json.Encoder().encode
+_sin, _cos = math.sin, math.cos
+_BILLION = 1_000_000_000
+_POSE_IN_FRAME = (b'{"timestamp":{"sec":%s,"nsec":%s},"frame_id":"world","pose":{"position":{"x":%s,"y":%s,'
+                  b'"z":0.0},"orientation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}}')
 
 
-def pose_in_frame(t: float, x: float, y: float, phi: float) -> dict:
-    return {"timestamp": stamp(t), "frame_id": WORLD_FRAME,
-            "pose": {"position": {"x": x, "y": y, "z": 0.0}, "orientation": yaw_quaternion(phi)}}
+def _transform_template(child: str) -> bytes:
+    """One foxglove.FrameTransform world -> `child`, with six `%s`: sec, nsec, x, y, qz, qw."""
+    name = msgspec.json.encode(child).replace(b"%", b"%%")
+    return (b'{"timestamp":{"sec":%s,"nsec":%s},"parent_frame_id":"world","child_frame_id":' + name
+            + b',"translation":{"x":%s,"y":%s,"z":0.0},"rotation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}')
+
+
+@functools.lru_cache(maxsize=1024)
+def _transforms_template(source: str, ids: tuple) -> bytes:
+    """foxglove.FrameTransforms world -> robot_{id}/{source} for each id, six `%s` per id."""
+    return b'{"transforms":[' + b",".join(_transform_template(frame_id(rid, source)) for rid in ids) + b"]}"
+
+
+def _poses(t: float, source: str, robots) -> tuple[bytes, tuple[bytes, ...], tuple]:
+    """FrameTransforms of `robots` (anything with id, x, y, phi) at time `t`, the JSON
+    numbers (six per robot) it was filled with, and the robots' ids."""
+    ns = _ns(t)
+    sec, nsec = ns // _BILLION, ns % _BILLION
+    flat: list = []
+    ids = []
+    for r in robots:
+        h = r.phi / 2.0
+        flat += (sec, nsec, r.x, r.y, _sin(h), _cos(h))
+        ids.append(r.id)
+    ids = tuple(ids)
+    numbers = tuple(_numbers(flat)[1:-1].split(b","))
+    return _transforms_template(source, ids) % numbers, numbers, ids
 
 
 def robot_entity(t: float, rid: int, source: str, alpha: float, label: bool,
@@ -127,7 +158,9 @@ class Derived(NamedTuple):
 
 
 _enc = msgspec.json.Encoder()
+_TF = (TOPIC_TF, "foxglove.FrameTransforms")
 
+MAX_HANDLERS = 4096  # keys whose handler `derive` keeps (forged keys beyond that are looked up each time)
 
 #: The wire types the derived channels are made from.
 DERIVED_FROM = (Truth, Pose, State, CameraPoses)
@@ -141,51 +174,84 @@ class FoxgloveDeriver:
         self.scene_period = scene_period
         self.encoder_ghosts = encoder_ghosts
         self._last_scene_t: float | None = None
-        self._scene_state: tuple = ()
+        self._scene_state: tuple = ((), set())  # ((ids, active flags), encoder ids) of the last scene
+        self._scene_template: tuple[tuple, bytes, int] | None = None  # (state, bytes with %s stamps, entities)
         self._encoder_ids: set[int] = set()
+        self._handlers: dict[tuple[str, type], object] = {}
 
     def derive(self, key: str, msg: Message) -> list[Derived]:
-        if isinstance(msg, Truth):
-            return self._truth(msg)
-        if isinstance(msg, (Pose, State)):  # v1 pose, or the pose inside a v2 state
-            rid = Keys.robot_id(key)
-            return self._pose(rid, msg) if rid is not None else []
-        if isinstance(msg, CameraPoses):
-            return self._camera(msg)
-        return []
+        kind = type(msg)
+        try:
+            fn = self._handlers[key, kind]
+        except KeyError:
+            fn = self.handler(key, kind)
+            if len(self._handlers) < MAX_HANDLERS:
+                self._handlers[key, kind] = fn
+        return [Derived(*d) for d in fn(msg)] if fn is not None else []
 
-    def _truth(self, msg: Truth) -> list[Derived]:
-        out = [Derived(TOPIC_TF, "foxglove.FrameTransforms", _enc.encode({"transforms": [
-            transform(msg.t, frame_id(r.id, "truth"), r.x, r.y, r.phi) for r in msg.robots]}))]
-        state = (tuple((r.id, r.active) for r in msg.robots), tuple(sorted(self._encoder_ids)))
-        due = (self._last_scene_t is None or state != self._scene_state
-               or msg.t - self._last_scene_t >= self.scene_period or msg.t < self._last_scene_t)
-        if due and msg.robots:
-            self._last_scene_t = msg.t
-            self._scene_state = state
-            entities = [robot_entity(msg.t, r.id, "truth", 1.0, True, r.active) for r in msg.robots]
-            if self.encoder_ghosts:
-                entities += [robot_entity(msg.t, rid, "encoder", 0.3, False) for rid in sorted(self._encoder_ids)]
-            out.append(Derived(TOPIC_SCENE, "foxglove.SceneUpdate",
-                               _enc.encode({"deletions": [], "entities": entities})))
+    def handler(self, key: str, kind: type):
+        """What turns a message of type `kind` on `key` into its derived messages, as
+        `fn(msg) -> [(topic, schema name, data), ...]`, or None when nothing is derived
+        from it. Made once per key (the recorder keeps it per key; `derive` too)."""
+        if issubclass(kind, Truth):
+            return self._truth
+        if issubclass(kind, (Pose, State)):  # v1 pose, or the pose inside a v2 state
+            rid = Keys.robot_id(key)
+            if rid is None:
+                return None
+            tf = _transforms_template("encoder", (rid,))
+            pose_in_frame = (pose_topic(rid, "encoder"), "foxglove.PoseInFrame")
+            encoders = self._encoder_ids
+
+            def pose(msg: Pose) -> list[tuple[str, str, bytes]]:
+                encoders.add(rid)
+                h = msg.phi / 2.0
+                ns = _ns(msg.t)
+                n = tuple(_numbers((ns // _BILLION, ns % _BILLION, msg.x, msg.y, _sin(h), _cos(h)))[1:-1].split(b","))
+                return [_TF + (tf % n,), pose_in_frame + (_POSE_IN_FRAME % n,)]
+            return pose
+        if issubclass(kind, CameraPoses):
+            return self._camera
+        return None
+
+    def _truth(self, msg: Truth) -> list[tuple[str, str, bytes]]:
+        robots = msg.robots
+        data, _, ids = _poses(msg.t, "truth", robots)
+        out = [_TF + (data,)]
+        t = msg.t
+        last = self._last_scene_t
+        if last is None or t - last >= self.scene_period or t < last or self._scene_state[1] != self._encoder_ids \
+                or self._scene_state[0] != (ids, tuple(r.active for r in robots)):
+            if robots:
+                self._last_scene_t = t
+                self._scene_state = ((ids, tuple(r.active for r in robots)), set(self._encoder_ids))
+                out.append((TOPIC_SCENE, "foxglove.SceneUpdate", self._scene(t, robots)))
         return out
 
-    def _pose(self, rid: int, msg: Pose) -> list[Derived]:
-        self._encoder_ids.add(rid)
-        return [
-            Derived(TOPIC_TF, "foxglove.FrameTransforms", _enc.encode(
-                {"transforms": [transform(msg.t, frame_id(rid, "encoder"), msg.x, msg.y, msg.phi)]})),
-            Derived(pose_topic(rid, "encoder"), "foxglove.PoseInFrame",
-                    _enc.encode(pose_in_frame(msg.t, msg.x, msg.y, msg.phi))),
-        ]
+    def _scene(self, t: float, robots) -> bytes:
+        """The SceneUpdate of `robots` (and the encoder ghosts) at `t`: the entities change
+        only with the set of robots, so their bytes are kept with the stamps left open."""
+        state = (self._scene_state[0], tuple(sorted(self._encoder_ids)))
+        cached = self._scene_template
+        if cached is None or cached[0] != state:
+            mark = -(1 << 62)  # an integer no stamp holds, replaced by `%s`
+            entities = [robot_entity(0.0, r.id, "truth", 1.0, True, r.active) for r in robots]
+            if self.encoder_ghosts:
+                entities += [robot_entity(0.0, rid, "encoder", 0.3, False) for rid in state[1]]
+            for e in entities:
+                e["timestamp"] = {"sec": mark, "nsec": mark}
+            raw = _enc.encode({"deletions": [], "entities": entities}).replace(b"%", b"%%")
+            cached = self._scene_template = (state, raw.replace(str(mark).encode(), b"%s"), len(entities))
+        ns = _ns(t)
+        stamp_numbers = (str(ns // _BILLION).encode(), str(ns % _BILLION).encode())
+        return cached[1] % (stamp_numbers * cached[2])
 
-    def _camera(self, msg: CameraPoses) -> list[Derived]:
+    def _camera(self, msg: CameraPoses) -> list[tuple[str, str, bytes]]:
         if not msg.robots:
             return []
         t = msg.t_capture if msg.t_capture > 0 else msg.t  # the poses are of the capture instant
-        out = [Derived(TOPIC_TF, "foxglove.FrameTransforms", _enc.encode({"transforms": [
-            transform(t, frame_id(r.id, "camera"), r.x, r.y, r.phi) for r in msg.robots]}))]
-        for r in msg.robots:
-            out.append(Derived(pose_topic(r.id, "camera"), "foxglove.PoseInFrame",
-                               _enc.encode(pose_in_frame(t, r.x, r.y, r.phi))))
+        data, numbers, ids = _poses(t, "camera", msg.robots)
+        out = [_TF + (data,)]
+        for i, rid in enumerate(ids):
+            out.append((pose_topic(rid, "camera"), "foxglove.PoseInFrame", _POSE_IN_FRAME % numbers[6 * i:6 * i + 6]))
         return out

@@ -27,11 +27,12 @@ from protocol import codec
 from protocol.bus import BusOptions, Node, StopFlag
 from protocol.keys import CONTRACT_VERSION, Keys
 from protocol.limits import RunLimits
-from protocol.messages import Control, Event, Message, WorldSummary
+from protocol.messages import Control, Event, WorldSummary
 from protocol.shell import watch_coordinator
 from recorder import live_view
 from recorder.completeness import Completeness
 from recorder.foxglove import DERIVED_FROM, FoxgloveDeriver
+from recorder.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
 from recorder.mcap_writer import (COMPRESSIONS, LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA,
                                   REJECTED_SCHEMA, REJECTED_SUFFIX, RecordingWriter, SplitWriter, message_schema,
                                   schema_name)
@@ -43,6 +44,7 @@ MAX_REJECTED_PAYLOAD = 4096  # bytes of a rejected payload kept in the file
 MAX_UNKNOWN_KEYS = 64  # keys outside the contract kept as channels; beyond that rejected
 MAX_REJECT_KEYS = 256  # distinct keys counted one by one in the rejected totals
 MAX_LOG_NS = (1 << 63) - 1
+MAX_ROUTES = 4096  # keys whose handling is kept (forged keys beyond that are worked out each time)
 
 _json_any = msgspec.json.Decoder()
 _enc = msgspec.json.Encoder()
@@ -51,6 +53,18 @@ _enc = msgspec.json.Encoder()
 def _finite_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and value == value \
         and abs(value) != float("inf")
+
+
+class _Route:
+    """Per key: its type, whether it is recorded, and what to do with its messages."""
+
+    __slots__ = ("kind", "keep", "needed", "rid", "name", "schema", "has_t", "complete", "derive", "last")
+
+    def __init__(self, kind, keep: bool):
+        self.kind, self.keep, self.needed, self.rid = kind, keep, False, None
+        self.name, self.schema, self.has_t = "", None, False
+        self.complete = self.derive = None
+        self.last = False  # the stop or the world's summary: the recorder acts on it
 
 
 class Recorder:
@@ -82,7 +96,9 @@ class Recorder:
         self.summary_at: float | None = None  # monotonic time the world's summary arrived
         self.rejected_topic = f"{keys.ns}/{REJECTED_SUFFIX}"
         self.liveliness_topic = f"{keys.ns}/{LIVELINESS_SUFFIX}"
-        self._types: dict[str, type[Message] | None] = {}
+        self._routes: dict[str, _Route] = {}
+        self._log_t: float | None = None
+        self._log_ns = 0  # ns_time(_log_t)
 
     @staticmethod
     def ns_time(t: float) -> int:
@@ -90,12 +106,26 @@ class Recorder:
             return 0
         return min(MAX_LOG_NS, int(round(min(t, 9.2e9) * 1e9)))
 
-    def _kind(self, key: str):
+    def _route(self, key: str) -> "_Route":
+        """What the recorder does with messages on `key`, worked out once per key (a bounded
+        number of keys; forged keys beyond that are worked out each time)."""
         try:
-            return self._types[key]
+            return self._routes[key]
         except KeyError:
-            kind = self._types[key] = self.keys.message_type(key)
-            return kind
+            pass
+        kind = self.keys.message_type(key)
+        route = _Route(kind, self.wanted(key))
+        if kind is not None:
+            route.rid = Keys.robot_id(key)
+            route.name, route.schema = schema_name(kind), message_schema(kind)
+            route.needed = self._needed(kind)
+            route.has_t = "t" in kind.__struct_fields__
+            route.complete = self.completeness.handler(key, kind)
+            route.derive = self.deriver.handler(key, kind) if self.deriver is not None else None
+            route.last = kind in (Control, WorldSummary)
+        if len(self._routes) < MAX_ROUTES:
+            self._routes[key] = route
+        return route
 
     def wanted(self, topic: str) -> bool:
         """Is `topic` to be written (`--topics` / `--exclude`, as in replay)? Cached per topic."""
@@ -104,7 +134,9 @@ class Recorder:
         try:
             return self._wanted[topic]
         except KeyError:
-            ok = self._wanted[topic] = self._match(topic, self.keys.ns)
+            ok = self._match(topic, self.keys.ns)
+            if len(self._wanted) < MAX_ROUTES:
+                self._wanted[topic] = ok
             return ok
 
     def _needed(self, kind) -> bool:
@@ -115,68 +147,90 @@ class Recorder:
 
     def on_batch(self, batch: list[tuple[str, bytes, int]]) -> None:
         with self.writer.lock:
+            one = self._on_message
             for key, data, wall_ns in batch:
-                self.on_message(key, data, wall_ns)
+                one(key, data, wall_ns)
 
     def on_message(self, key: str, data: bytes, wall_ns: int | None = None) -> None:
-        wall_ns = time.time_ns() if wall_ns is None else wall_ns
-        if key == self.keys.config:
-            self.skipped += 1
+        with self.writer.lock:
+            self._on_message(key, data, time.time_ns() if wall_ns is None else wall_ns)
+
+    def _on_message(self, key: str, data: bytes, wall_ns: int) -> None:
+        """One message, the writer's lock held: validate, write, derive."""
+        try:
+            route = self._routes[key]
+        except KeyError:
+            if key == self.keys.config:
+                self.skipped += 1
+                return
+            route = self._route(key)
+        kind = route.kind
+        if kind is None:
+            self._untyped(key, data, wall_ns, route.keep)
+            return
+        keep = route.keep
+        if not keep:
+            self.filtered += 1
+            if not route.needed:
+                return
+        limits = self.limits
+        if limits is not None:
+            rid = route.rid
+            if rid is not None and not 1 <= rid <= limits.robots:
+                self._reject(key, f"no robot {rid} in this run (1..{limits.robots})", data, wall_ns)
+                return
+        try:
+            msg = codec.decode(data, kind)
+        except codec.Rejected as exc:
+            self._reject(key, str(exc), data, wall_ns)
+            return
+        if limits is not None:
+            why = limits.check(msg)
+            if why is not None:
+                self._reject(key, f"{kind.__name__}: {why}", data, wall_ns)
+                return
+        if route.has_t:
+            self.sim_time = float(msg.t)
+        if self.sim_time != self._log_t:  # messages of one step share their time
+            self._log_t = self.sim_time
+            self._log_ns = self.ns_time(self.sim_time)
+        log_ns = self._log_ns
+        w = self.writer
+        if keep:
+            w.write(key, log_ns, wall_ns, data, route.name, route.schema)
+            if route.complete is not None:
+                route.complete(msg)
+        if route.derive is not None:
+            match = self._match
+            for topic, name, payload in route.derive(msg):
+                if match is None or self.wanted(topic):
+                    w.write(topic, log_ns, wall_ns, payload, name, FOXGLOVE_SCHEMAS[name])
+        if route.last:
+            if isinstance(msg, WorldSummary):
+                self.world_summary = msg
+                self.summary_at = time.monotonic()
+            elif msg.command == "stop" and self.stop_requested_at is None:
+                self.stop_requested_at = time.monotonic()
+
+    def _untyped(self, key: str, data: bytes, wall_ns: int, keep: bool) -> None:
+        """A key without a known type: kept if it is JSON at all (on a bounded number of keys)."""
+        if not keep:
+            self.filtered += 1
             return
         w = self.writer
-        with w.lock:
-            kind = self._kind(key)
-            keep = self.wanted(key)
-            if not keep:
-                self.filtered += 1
-                if kind is None or not self._needed(kind):
-                    return
-            if kind is not None and self.limits is not None:
-                rid = Keys.robot_id(key)
-                if rid is not None and not 1 <= rid <= self.limits.robots:
-                    self._reject(key, f"no robot {rid} in this run (1..{self.limits.robots})", data, wall_ns)
-                    return
-            if kind is not None:
-                try:
-                    msg = codec.decode(data, kind)
-                except codec.Rejected as exc:
-                    self._reject(key, str(exc), data, wall_ns)
-                    return
-                why = self.limits.check(msg) if self.limits is not None else None
-                if why is not None:
-                    self._reject(key, f"{kind.__name__}: {why}", data, wall_ns)
-                    return
-                t = getattr(msg, "t", None)
-                if t is not None:
-                    self.sim_time = float(t)
-                log_ns = self.ns_time(self.sim_time)
-                if keep:
-                    w.write(key, log_ns, wall_ns, data, schema_name(kind), message_schema(kind))
-                    self.completeness.on_message(key, msg)
-                if self.deriver is not None:
-                    for d in self.deriver.derive(key, msg):
-                        if self.wanted(d.topic):
-                            w.write(d.topic, log_ns, wall_ns, d.data, d.schema_name, d.schema)
-                if isinstance(msg, WorldSummary):
-                    self.world_summary = msg
-                    self.summary_at = time.monotonic()
-                elif isinstance(msg, Control) and msg.command == "stop" and self.stop_requested_at is None:
-                    self.stop_requested_at = time.monotonic()
-                return
-            # a key without a known type: keep it if it is JSON at all (on a bounded number of keys)
-            if not w.has_channel(key) and self.unknown_keys >= MAX_UNKNOWN_KEYS:
-                self._reject(key, f"more than {MAX_UNKNOWN_KEYS} keys outside the contract", data, wall_ns)
-                return
-            try:
-                value = _json_any.decode(data)
-            except (msgspec.DecodeError, ValueError) as exc:
-                self._reject(key, f"no known type and not valid JSON: {exc}", data, wall_ns)
-                return
-            t = value.get("t") if isinstance(value, dict) else None
-            log_ns = self.ns_time(t if _finite_number(t) else self.sim_time)
-            if not w.has_channel(key):
-                self.unknown_keys += 1
-            w.write(key, log_ns, wall_ns, data, "json", PERMISSIVE_SCHEMA)
+        if not w.has_channel(key) and self.unknown_keys >= MAX_UNKNOWN_KEYS:
+            self._reject(key, f"more than {MAX_UNKNOWN_KEYS} keys outside the contract", data, wall_ns)
+            return
+        try:
+            value = _json_any.decode(data)
+        except (msgspec.DecodeError, ValueError) as exc:
+            self._reject(key, f"no known type and not valid JSON: {exc}", data, wall_ns)
+            return
+        t = value.get("t") if isinstance(value, dict) else None
+        log_ns = self.ns_time(t if _finite_number(t) else self.sim_time)
+        if not w.has_channel(key):
+            self.unknown_keys += 1
+        w.write(key, log_ns, wall_ns, data, "json", PERMISSIVE_SCHEMA)
 
     def _reject(self, key: str, reason: str, data: bytes, wall_ns: int) -> None:
         if not self.wanted(key):  # a bad message on a channel not asked for: not ours to count

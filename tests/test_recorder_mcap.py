@@ -217,6 +217,57 @@ def test_foxglove_channels(tmp_path):
         assert schema["title"] == name
 
 
+def test_foxglove_bytes_are_what_encoding_the_dicts_gives():
+    """The derived messages, filled into byte templates, are byte for byte the msgspec
+    encoding of Foxglove's objects (what the recorder wrote when it built them as dicts)."""
+    import random
+
+    enc = msgspec.json.Encoder()
+
+    def stamp(t):
+        ns = max(0, int(round(t * 1e9)))
+        return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+    def tf(t, child, x, y, phi):
+        return {"timestamp": stamp(t), "parent_frame_id": "world", "child_frame_id": child,
+                "translation": {"x": x, "y": y, "z": 0.0},
+                "rotation": {"x": 0.0, "y": 0.0, "z": math.sin(phi / 2), "w": math.cos(phi / 2)}}
+
+    def pif(t, x, y, phi):
+        return {"timestamp": stamp(t), "frame_id": "world",
+                "pose": {"position": {"x": x, "y": y, "z": 0.0},
+                         "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(phi / 2), "w": math.cos(phi / 2)}}}
+
+    rng = random.Random(7)
+    d = foxglove.FoxgloveDeriver(KEYS)
+
+    def num():
+        return rng.choice([0.0, -0.0, 1.0, rng.uniform(-1, 1) * 10 ** rng.randint(-9, 4)])
+
+    for k in range(300):
+        t = rng.choice([0.0, 1e-12, k * 0.01, rng.uniform(0, 1e4)])
+        x, y, phi = num(), num(), num()
+        tf_msg, pose = d.derive("platoon/robot/12/pose", Pose(step=k, t=t, x=x, y=y, phi=phi, v=0.0, omega=0.0))
+        assert tf_msg.data == enc.encode({"transforms": [tf(t, "robot_12/encoder", x, y, phi)]})
+        assert pose.topic == "/foxglove/robot_12/encoder_pose" and pose.data == enc.encode(pif(t, x, y, phi))
+        robots = [CameraRobot(id=i, x=num(), y=num(), phi=num()) for i in (1, 2, 3)]
+        cam = d.derive("platoon/camera/poses", CameraPoses(t=t + 0.01, frame=k, robots=robots, t_capture=t))
+        tc = t if t > 0 else t + 0.01  # the capture time, when there is one
+        assert cam[0].data == enc.encode({"transforms": [tf(tc, f"robot_{r.id}/camera", r.x, r.y, r.phi)
+                                                         for r in robots]})
+        assert [c.data for c in cam[1:]] == [enc.encode(pif(tc, r.x, r.y, r.phi)) for r in robots]
+        truth = _truth(t, n=k % 4 + 1)
+        truth.robots[-1].active = k % 3 != 0
+        d._last_scene_t = None  # a scene every time
+        got = d.derive("platoon/world/truth", truth)
+        assert got[0].data == enc.encode(
+            {"transforms": [tf(t, f"robot_{r.id}/truth", r.x, r.y, r.phi) for r in truth.robots]})
+        entities = [foxglove.robot_entity(t, r.id, "truth", 1.0, True, r.active) for r in truth.robots]
+        entities += [foxglove.robot_entity(t, 12, "encoder", 0.3, False)]
+        assert got[1].topic == "/foxglove/scene"
+        assert got[1].data == enc.encode({"deletions": [], "entities": entities})
+
+
 def test_truncated_file_every_cut(tmp_path):
     """Cut a file at every byte offset: the reader never raises and returns whole chunks only."""
     path = tmp_path / "full.mcap"
