@@ -380,11 +380,19 @@ def _drive(w, mcap_writer=None):
 
 
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
-def test_writer_makes_the_file_mcaps_writer_makes(tmp_path, compression):
-    """The lean writer's file is byte for byte mcap's Writer's for the same calls."""
+def test_writer_makes_the_file_mcaps_writer_makes(tmp_path, monkeypatch, compression):
+    """The lean writer's file is byte for byte mcap's Writer's for the same calls (zstd at
+    the recorder's level)."""
+    import types
+
+    import mcap.writer
+    import zstandard
     from mcap.writer import Writer
 
-    from recorder.mcap_writer import COMPRESSIONS, LIBRARY
+    from recorder.mcap_writer import COMPRESSIONS, LIBRARY, ZSTD_LEVEL
+
+    monkeypatch.setattr(mcap.writer, "zstandard", types.SimpleNamespace(
+        compress=lambda data: zstandard.compress(data, level=ZSTD_LEVEL)))
 
     ours = tmp_path / "ours.mcap"
     theirs = tmp_path / "theirs.mcap"
