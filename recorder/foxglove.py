@@ -91,14 +91,15 @@ def pose_topic(rid: int, source: str) -> str:
 _numbers = msgspec.json.Encoder().encode
 _sin, _cos = math.sin, math.cos
 _BILLION = 1_000_000_000
-_POSE_IN_FRAME = (b'{"timestamp":{"sec":%s,"nsec":%s},"frame_id":"world","pose":{"position":{"x":%s,"y":%s,'
-                  b'"z":0.0},"orientation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}}')
+_WORLD = msgspec.json.encode(WORLD_FRAME).replace(b"%", b"%%")
+_POSE_IN_FRAME = (b'{"timestamp":{"sec":%s,"nsec":%s},"frame_id":' + _WORLD + b',"pose":{"position":{"x":%s,'
+                  b'"y":%s,"z":0.0},"orientation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}}')
 
 
 def _transform_template(child: str) -> bytes:
     """One foxglove.FrameTransform world -> `child`, with six `%s`: sec, nsec, x, y, qz, qw."""
     name = msgspec.json.encode(child).replace(b"%", b"%%")
-    return (b'{"timestamp":{"sec":%s,"nsec":%s},"parent_frame_id":"world","child_frame_id":' + name
+    return (b'{"timestamp":{"sec":%s,"nsec":%s},"parent_frame_id":' + _WORLD + b',"child_frame_id":' + name
             + b',"translation":{"x":%s,"y":%s,"z":0.0},"rotation":{"x":0.0,"y":0.0,"z":%s,"w":%s}}')
 
 

@@ -28,6 +28,8 @@ from mcap.records import (ChunkIndex, DataEnd, Footer, Header, Metadata, Metadat
                           SummaryOffset)
 from mcap.writer import LIBRARY_IDENTIFIER, MCAP0_MAGIC, CompressionType
 
+from protocol import codec
+
 #: `--compression` names -> MCAP chunk compression.
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 #: zstd level of the chunks: on recordings' JSON level 1 is both faster (2.1 vs 3.0 us per
@@ -46,7 +48,6 @@ def _compressor(compression: str):
         return bytes
     raise ValueError(f"unknown compression {compression!r} (one of {', '.join(COMPRESSIONS)})")
 
-from protocol import codec
 
 #: Recorder-made channels live under the namespace with a leading underscore.
 REJECTED_SUFFIX = "_rejected"
@@ -158,11 +159,12 @@ _MESSAGE = int(Opcode.MESSAGE)
 class RecordingWriter:
     """MCAP file with one JSON channel per topic; safe to call from several threads.
 
-    The file is what mcap's own `Writer` makes of the same calls (chunks compressed with
-    zstd/lz4/none, chunk CRCs, a message index per channel per chunk, statistics, summary
-    with offsets, footer CRC; tested byte for byte, zstd at ZSTD_LEVEL), but a message costs one `struct.pack`
-    into the open chunk instead of mcap's several Python records per message. Schemas,
-    channels, metadata and the summary are written with mcap's own record classes.
+    The file is byte for byte what mcap's own `Writer` makes of the same calls (tested):
+    chunks compressed with zstd (at ZSTD_LEVEL), lz4 or not at all, chunk CRCs, a message
+    index per channel per chunk, statistics, summary with offsets, footer CRC. But a message
+    costs one `struct.pack` into the open chunk instead of mcap's several Python objects and
+    writes per message; schemas, channels, metadata and the summary go through mcap's own
+    record classes.
 
     `lock` is public (re-entrant) so a caller can keep its own state consistent with
     the order messages are written in.

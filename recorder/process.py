@@ -122,7 +122,7 @@ class Recorder:
             route.has_t = "t" in kind.__struct_fields__
             route.complete = self.completeness.handler(key, kind)
             route.derive = self.deriver.handler(key, kind) if self.deriver is not None else None
-            route.last = kind in (Control, WorldSummary)
+            route.last = issubclass(kind, (Control, WorldSummary))
         if len(self._routes) < MAX_ROUTES:
             self._routes[key] = route
         return route
