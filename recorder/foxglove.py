@@ -12,7 +12,7 @@ schema names, timestamps = simulation time):
                         `/foxglove/robot_{id}/camera_pose` (`foxglove.PoseInFrame`)
 
 The schemas are Foxglove's own (`foxglove_schemas/`, from @foxglove/schemas), and every
-message below validates against them (tested). Pure functions, no zenoh.
+message below validates against them (tested). No zenoh here.
 """
 from __future__ import annotations
 
