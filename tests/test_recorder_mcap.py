@@ -217,6 +217,57 @@ def test_foxglove_channels(tmp_path):
         assert schema["title"] == name
 
 
+def test_foxglove_bytes_are_what_encoding_the_dicts_gives():
+    """The derived messages, filled into byte templates, are byte for byte the msgspec
+    encoding of Foxglove's objects (what the recorder wrote when it built them as dicts)."""
+    import random
+
+    enc = msgspec.json.Encoder()
+
+    def stamp(t):
+        ns = max(0, int(round(t * 1e9)))
+        return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+    def tf(t, child, x, y, phi):
+        return {"timestamp": stamp(t), "parent_frame_id": "world", "child_frame_id": child,
+                "translation": {"x": x, "y": y, "z": 0.0},
+                "rotation": {"x": 0.0, "y": 0.0, "z": math.sin(phi / 2), "w": math.cos(phi / 2)}}
+
+    def pif(t, x, y, phi):
+        return {"timestamp": stamp(t), "frame_id": "world",
+                "pose": {"position": {"x": x, "y": y, "z": 0.0},
+                         "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(phi / 2), "w": math.cos(phi / 2)}}}
+
+    rng = random.Random(7)
+    d = foxglove.FoxgloveDeriver(KEYS)
+
+    def num():
+        return rng.choice([0.0, -0.0, 1.0, rng.uniform(-1, 1) * 10 ** rng.randint(-9, 4)])
+
+    for k in range(300):
+        t = rng.choice([0.0, 1e-12, k * 0.01, rng.uniform(0, 1e4)])
+        x, y, phi = num(), num(), num()
+        tf_msg, pose = d.derive("platoon/robot/12/pose", Pose(step=k, t=t, x=x, y=y, phi=phi, v=0.0, omega=0.0))
+        assert tf_msg.data == enc.encode({"transforms": [tf(t, "robot_12/encoder", x, y, phi)]})
+        assert pose.topic == "/foxglove/robot_12/encoder_pose" and pose.data == enc.encode(pif(t, x, y, phi))
+        robots = [CameraRobot(id=i, x=num(), y=num(), phi=num()) for i in (1, 2, 3)]
+        cam = d.derive("platoon/camera/poses", CameraPoses(t=t + 0.01, frame=k, robots=robots, t_capture=t))
+        tc = t if t > 0 else t + 0.01  # the capture time, when there is one
+        assert cam[0].data == enc.encode({"transforms": [tf(tc, f"robot_{r.id}/camera", r.x, r.y, r.phi)
+                                                         for r in robots]})
+        assert [c.data for c in cam[1:]] == [enc.encode(pif(tc, r.x, r.y, r.phi)) for r in robots]
+        truth = _truth(t, n=k % 4 + 1)
+        truth.robots[-1].active = k % 3 != 0
+        d._last_scene_t = None  # a scene every time
+        got = d.derive("platoon/world/truth", truth)
+        assert got[0].data == enc.encode(
+            {"transforms": [tf(t, f"robot_{r.id}/truth", r.x, r.y, r.phi) for r in truth.robots]})
+        entities = [foxglove.robot_entity(t, r.id, "truth", 1.0, True, r.active) for r in truth.robots]
+        entities += [foxglove.robot_entity(t, 12, "encoder", 0.3, False)]
+        assert got[1].topic == "/foxglove/scene"
+        assert got[1].data == enc.encode({"deletions": [], "entities": entities})
+
+
 def test_truncated_file_every_cut(tmp_path):
     """Cut a file at every byte offset: the reader never raises and returns whole chunks only."""
     path = tmp_path / "full.mcap"
@@ -289,3 +340,112 @@ def test_bad_files(tmp_path):
         reader.read_scenario(tmp_path / "empty.mcap")
     with pytest.raises(reader.RecordingError, match="directory"):
         reader.summary(tmp_path)
+
+
+def _drive(w, mcap_writer=None):
+    """The same calls on a RecordingWriter `w` and (optionally) on mcap's own Writer: channels
+    registered mid-chunk and after the last message, metadata between chunks, size-based and
+    flush-based chunk ends, an empty flush. Returns what was written, per topic."""
+    ids: dict[str, int] = {}
+    sent: dict[str, list] = {}
+
+    def put(topic, log, pub, data, schema):
+        w.write(topic, log, pub, data, "s." + topic.rsplit("/", 1)[-1], schema)
+        sent.setdefault(topic, []).append((log, pub, data))
+        if mcap_writer is not None:
+            if topic not in ids:
+                blob = json.dumps(schema, separators=(",", ":")).encode()
+                if blob not in sids:
+                    sids[blob] = mcap_writer.register_schema("s." + topic.rsplit("/", 1)[-1], "jsonschema", blob)
+                sid = sids[blob]
+                ids[topic] = mcap_writer.register_channel(topic, "json", sid, {})
+            mcap_writer.add_message(ids[topic], log, data, pub, len(sent[topic]) - 1)
+
+    sids: dict[bytes, int] = {}
+    both = [w] + ([mcap_writer] if mcap_writer is not None else [])
+    for x in both:
+        x.add_metadata("recording", {"namespace": "platoon"})
+    for n in range(600):
+        topic = ("platoon/robot/%d/state" % (n % 3 + 1)) if n % 5 else "platoon/world/truth"
+        schema = {"type": "object", "title": topic.rsplit("/", 1)[-1]}
+        put(topic, 10_000_000 * (n // 5) + (7 if n == 13 else 0), 1_700_000_000_000_000_000 + n,
+            b'{"n":%d,"pad":"%s"}' % (n, b"x" * (n % 97)), schema)
+        if n in (100, 101, 350):
+            for x in both:
+                x.flush()
+        if n == 200:
+            for x in both:
+                x.add_metadata("scenario", {"json": "{}"})
+    return sent
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_writer_makes_the_file_mcaps_writer_makes(tmp_path, monkeypatch, compression):
+    """The lean writer's file is byte for byte mcap's Writer's for the same calls (zstd at
+    the recorder's level)."""
+    import types
+
+    import mcap.writer
+    import zstandard
+    from mcap.writer import Writer
+
+    from recorder.mcap_writer import COMPRESSIONS, LIBRARY, ZSTD_LEVEL
+
+    monkeypatch.setattr(mcap.writer, "zstandard", types.SimpleNamespace(
+        compress=lambda data: zstandard.compress(data, level=ZSTD_LEVEL)))
+
+    ours = tmp_path / "ours.mcap"
+    theirs = tmp_path / "theirs.mcap"
+    with open(theirs, "wb") as f:
+        ref = Writer(f, chunk_size=4096, compression=COMPRESSIONS[compression])
+        ref.start(profile="", library=LIBRARY)
+        w = RecordingWriter(ours, flush_interval=0, chunk_size=4096, compression=compression)
+        _drive(w, ref)
+        w.close()
+        ref.finish()
+    assert ours.read_bytes() == theirs.read_bytes()
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_writer_round_trip_with_crcs_and_cut(tmp_path, compression):
+    """mcap's reader with CRC validation reads back exactly what went in; a copy cut
+    anywhere reads (with recorder.reader) exactly the messages of its complete chunks."""
+    from mcap.reader import make_reader
+
+    path = tmp_path / "w.mcap"
+    w = RecordingWriter(path, flush_interval=0, chunk_size=4096, compression=compression)
+    sent = _drive(w)
+    w.close()
+    with open(path, "rb") as f:
+        r = make_reader(f, validate_crcs=True)
+        got: dict[str, list] = {}
+        seqs: dict[str, list] = {}
+        for _, channel, message in r.iter_messages(log_time_order=False):
+            got.setdefault(channel.topic, []).append((message.log_time, message.publish_time, message.data))
+            seqs.setdefault(channel.topic, []).append(message.sequence)
+        assert got == sent
+        assert all(s == list(range(len(s))) for s in seqs.values())
+        summary = r.get_summary()
+        assert summary.statistics.message_count == sum(map(len, sent.values()))
+        assert summary.statistics.chunk_count == len(summary.chunk_indexes) > 4
+        assert all(ci.compression == ("" if compression == "none" else compression) for ci in summary.chunk_indexes)
+        counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+        assert counts == {t: len(v) for t, v in sent.items()}
+        assert set(r.get_summary().metadata_indexes[i].name for i in range(2)) == {"recording", "scenario"}
+    in_order = list(reader.iter_messages(path))
+    data = path.read_bytes()
+    with open(path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    cut = tmp_path / "cut.mcap"
+    whole = 0  # messages in the chunks before the one cut
+    for ci in chunks:
+        for end in (ci.chunk_start_offset + 1, ci.chunk_start_offset + ci.chunk_length // 2,
+                    ci.chunk_start_offset + ci.chunk_length - 1):
+            cut.write_bytes(data[:end])
+            assert list(reader.iter_messages(cut)) == in_order[:whole]
+            assert reader.summary(cut).truncated
+        cut.write_bytes(data[:ci.chunk_start_offset + ci.chunk_length])
+        msgs = list(reader.iter_messages(cut))
+        assert len(msgs) > whole and msgs == in_order[:len(msgs)]
+        whole = len(msgs)
+    assert whole == len(in_order)
