@@ -26,6 +26,7 @@ from world.dynamics import WorldCore
 from world.truth import camera_message, truth_message
 
 TOKEN_GRACE = 0.3  # s between a robot's token going and the robot being failed
+STATE_QUEUE_PER_ROBOT = 64  # real time: states queued per robot between two ticks before the oldest drop
 CLOCK_EVERY = 10  # steps between `sim/clock` messages (progress only; every message carries t)
 
 
@@ -63,7 +64,12 @@ class WorldProcess:
         self.pub_camera = node.publisher(k.camera, block=True)
         self.pub_summary = node.publisher(k.summary, block=True)
         self.pub_sensors = [node.publisher(k.sensors(i)) for i in self.ids]
-        node.subscribe(k.state("*"), State, self.on_state, limits=self.limits)
+        self.state_queue = None
+        if self.lockstep:  # each answer may complete the step: handled as it comes
+            node.subscribe(k.state("*"), State, self.on_state, limits=self.limits)
+        else:  # only read at the next tick: queued by zenoh, taken in one go, no wake-up per robot
+            self.state_queue = node.subscribe_queued(k.state("*"), State, limits=self.limits,
+                                                     capacity=STATE_QUEUE_PER_ROBOT * self.n)
         node.subscribe(k.control, Control, self.on_control, limits=self.limits)
         node.watch(k.alive("robot", "*"), self.on_alive)
 
@@ -244,6 +250,8 @@ class WorldProcess:
             while self.paused and not self.stop:
                 time.sleep(0.01)
                 t0 = time.monotonic() - (self.step + 1) * self.dt
+            for msg, key in self.state_queue.take():
+                self.on_state(msg, key)
             with self.cond:
                 late = self.active & ~self.answered
                 self.misses += late
