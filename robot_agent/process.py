@@ -19,12 +19,13 @@ from protocol import codec
 from protocol.bus import Node, StopFlag
 from protocol.faults import FaultSchedule
 from protocol.limits import RunLimits
-from protocol.messages import CameraPoses, CameraRobot, Control, FrictionObservation, Sensors, State
+from protocol.messages import CameraFix, CameraPoses, CameraRobot, Control, FrictionObservation, Sensors, State
 from protocol.scenario import Scenario
 from protocol.shell import run_process
 from robot_agent.core import RobotCore
 
 NEIGHBOUR_POLL = 0.0002  # s between looks for a neighbour's state that sensors wait for
+REHEARSAL_STEPS = 30  # throwaway steps before the run (RobotProcess.rehearse)
 STARVED_AFTER = 0.5  # s without sensors after which a jump ahead in steps is a rejoin, not a forgery
 
 
@@ -63,10 +64,35 @@ class RobotProcess:
         if self.nid is not None:  # read when the sensors come: one wake-up per step, not two
             self.neighbour_queue = node.subscribe_queued(k.state(self.nid), State, limits=self.limits)
             node.watch(k.alive("robot", self.nid), self.on_neighbour_alive)
+        self.rehearse()
         self.pub_friction = None
         if scenario.estimator.shared_map:  # what each robot measured of the floor, and where
             self.pub_friction = node.publisher(k.friction(rid))
             node.subscribe(k.friction("*"), FrictionObservation, self.on_friction, limits=self.limits)
+
+    def rehearse(self, steps: int = REHEARSAL_STEPS) -> None:
+        """Run this robot's whole step path (decode, check, step, encode) on a throwaway
+        core with made-up inputs, before the run starts.
+
+        Python specialises code as it first runs it and msgspec builds a decoder on first
+        use: a robot's first step costs ~1 ms, a later one ~0.15 ms, and in real time with
+        20 robots those first steps land together. The real core is not touched.
+        """
+        core = RobotCore(self.sc, self.rid)
+        x, y, phi = self.sc.robots.start_poses()[self.rid - 1]
+        dt = self.sc.sim.control_period
+        neighbour = None
+        for k in range(steps):
+            fixes = [CameraFix(frame=k, t_capture=k * dt, x=x, y=y, phi=phi)] if k % 3 == 0 else []
+            sensors = codec.decode(codec.encode(Sensors(step=k, t=k * dt, wheel_angle_r=0.0, wheel_angle_l=0.0,
+                                                        camera_frame=k, camera=fixes)), Sensors)
+            self.limits.check(sensors)
+            for frame in self.camera_frames(sensors):
+                core.on_camera(frame)
+            state = core.step(sensors, neighbour).state
+            neighbour = codec.decode(codec.encode(state), State)
+            self.limits.check(neighbour)
+        core.take_notices()
 
     # ------------------------------------------------------------------ inputs
     # The step runs in whichever callback completes its inputs (usually the sensors'), on
