@@ -9,6 +9,7 @@ of being orphaned.
 """
 from __future__ import annotations
 
+import gc
 import logging
 import sys
 import threading
@@ -32,6 +33,17 @@ def setup_logging(role: str, rid: int | str = 0) -> logging.Logger:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format=f"%(asctime)s {name} %(levelname)s %(message)s")
     return logging.getLogger(f"platoon.{role}")
+
+
+def settle_memory() -> None:
+    """Collect start-up garbage and freeze what is left out of the collector's sight.
+
+    Imports and set-up leave ~10^5 long-lived objects; without this, the first full
+    collections come a few steps into the run, in every process at once (a pause of
+    several ms each, which in real time is a missed deadline per robot).
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def watch_coordinator(node: Node, stop: StopFlag, say: Callable[[str], None]) -> None:
@@ -86,6 +98,7 @@ def run_process(args, role: str, rid: int, build: Callable[[Node, Scenario, Stop
         except ValueError as exc:  # e.g. a robot id not in the scenario
             log.error("%s", exc)
             return 2
+        settle_memory()
         node.announce()
         missing = node.ready(expected_processes(scenario), stop=stop)
         if missing:

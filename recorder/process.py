@@ -28,7 +28,7 @@ from protocol.bus import BusOptions, Node, StopFlag
 from protocol.keys import CONTRACT_VERSION, Keys
 from protocol.limits import RunLimits
 from protocol.messages import Control, Event, WorldSummary
-from protocol.shell import watch_coordinator
+from protocol.shell import settle_memory, watch_coordinator
 from recorder import live_view
 from recorder.completeness import Completeness
 from recorder.foxglove import DERIVED_FROM, FoxgloveDeriver
@@ -514,6 +514,7 @@ def run(args: argparse.Namespace) -> int:
                 data = proc.node.fetch_config(timeout=args.config_timeout, stop=stop)
                 proc.store_config(data)
                 log(f"recorder: scenario {proc.scenario_name or '(unnamed)'} stored")
+                settle_memory()
                 proc.node.ready(_expected_from_config(data), stop=stop)
             except TimeoutError as exc:
                 if not stop:
