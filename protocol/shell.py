@@ -36,13 +36,13 @@ def setup_logging(role: str, rid: int | str = 0) -> logging.Logger:
 
 
 def settle_memory() -> None:
-    """Collect start-up garbage and freeze what is left out of the collector's sight.
+    """Move every object made so far out of the garbage collector's sight.
 
-    Imports and set-up leave ~10^5 long-lived objects; without this, the first full
+    Imports and set-up leave ~5*10^4 long-lived objects; without this, the first full
     collections come a few steps into the run, in every process at once (a pause of
-    several ms each, which in real time is a missed deadline per robot).
+    several ms each, which in real time is a missed deadline per robot). No collection
+    first: it would cost ~30 ms of start-up per process for little garbage.
     """
-    gc.collect()
     gc.freeze()
 
 
