@@ -7,6 +7,7 @@ reaches the physics; `protocol.limits` then checks that they make sense for the 
 from __future__ import annotations
 
 import math
+import operator
 from typing import Literal
 
 import msgspec
@@ -15,21 +16,41 @@ import msgspec
 _astuple = msgspec.structs.astuple
 
 
+def _float_fields(cls: type):
+    """A getter of the float-typed fields out of an astuple() of `cls` (None if it has none)."""
+    idx = [i for i, f in enumerate(msgspec.structs.fields(cls)) if f.type is float]
+    if not idx:
+        return None
+    if len(idx) == 1:
+        i = idx[0]
+        return lambda values: (values[i],)
+    return operator.itemgetter(*idx)
+
+
+_FLOAT_GETTERS: dict[type, object] = {}
+
+
 def _check_finite(obj: msgspec.Struct) -> None:
     """Reject non-finite floats anywhere in a flat struct, naming the field.
 
-    Runs on every message built or decoded, so the common case is one C-level sum: a
-    NaN or an infinity makes `total - total` NaN; only then are the fields looked at.
+    Runs on every message built or decoded (a world step builds ~100), so the common case
+    is one C-level sum over the float fields, picked once per type: a NaN or an infinity
+    makes `total - total` NaN; only then (or when a sum overflows) are the fields looked at.
     """
-    values = _astuple(obj)
-    total = 0.0
+    cls = type(obj)
     try:
-        for value in values:
-            if type(value) is float:
-                total += value
-    except OverflowError:
-        pass
-    if total - total == 0.0:
+        get = _FLOAT_GETTERS[cls]
+    except KeyError:
+        get = _FLOAT_GETTERS[cls] = _float_fields(cls)
+    values = _astuple(obj)
+    if get is not None:
+        try:
+            total = sum(get(values))
+            if total - total == 0.0:
+                return
+        except (TypeError, OverflowError):
+            pass
+    elif not any(type(v) is float for v in values):
         return
     for name, value in zip(obj.__struct_fields__, values):
         if type(value) is float and not math.isfinite(value):
