@@ -260,6 +260,15 @@ class StopFlag:
         return self.event.wait(timeout)
 
 
+def queued(sub):
+    """(key, payload) of every sample waiting in a queued subscriber's handler, oldest first."""
+    while True:
+        sample = sub.try_recv()
+        if sample is None:
+            return
+        yield str(sample.key_expr), sample.payload.to_bytes()
+
+
 class BatchSubscriber:
     """A subscriber whose samples wait in zenoh's queue and are handed over in batches."""
 
@@ -273,12 +282,7 @@ class BatchSubscriber:
         self._thread.start()
 
     def _drain(self) -> list:
-        out = []
-        while True:
-            sample = self._sub.try_recv()
-            if sample is None:
-                return out
-            out.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        return [(key, payload, time.time_ns()) for key, payload in queued(self._sub)]
 
     def _loop(self) -> None:
         while True:
@@ -315,14 +319,11 @@ class QueuedSubscriber:
     def take(self) -> list:
         """(message, key) of every valid message queued since the last call, oldest first."""
         out = []
-        while True:
-            sample = self._sub.try_recv()
-            if sample is None:
-                return out
-            keystr = str(sample.key_expr)
-            msg = self._node.validate(keystr, sample.payload.to_bytes(), self._kind, self._limits)
+        for keystr, payload in queued(self._sub):
+            msg = self._node.validate(keystr, payload, self._kind, self._limits)
             if msg is not None:
                 out.append((msg, keystr))
+        return out
 
     def undeclare(self) -> None:
         self._sub.undeclare()

@@ -84,7 +84,7 @@ class Sensors(Message):
     t: float
     wheel_angle_r: float
     wheel_angle_l: float
-    camera_frame: int = -1  # newest camera frame published before these sensors (lockstep ordering)
+    camera_frame: int = -1  # newest camera frame due by these sensors (its fixes for this robot are in `camera`)
     camera: list[CameraFix] = []  # v2: this robot's fixes from the frames published since the last sensors
     failed: list[int] = []  # v2: robots the world currently counts as failed (a neighbour need not be waited for)
 
