@@ -43,8 +43,9 @@ def use_one_zenoh_thread() -> None:
     default runtimes the message comes in on one thread, goes out on another and both
     wake per message. On one thread a step costs ~1.6 context switches instead of ~8, and
     about 15 % less CPU (docs/runtime.md, "Where the time goes"). Safe only for processes
-    whose callbacks never block on the bus themselves (the world's and a robot's). Call
-    before the first session opens: zenoh reads the variable once.
+    whose callbacks never wait on the bus themselves (world, robots, recorder; not the
+    coordinator, whose session may be the router of a hub). Call before the first session
+    opens: zenoh reads the variable once.
     """
     os.environ.setdefault("ZENOH_RUNTIME", ONE_THREAD_RUNTIME)
 

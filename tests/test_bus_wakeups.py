@@ -2,8 +2,8 @@
 
 - `Node.subscribe_queued`: messages wait in zenoh's queue (no Python callback) and come out
   validated, bad ones counted, in order; the oldest are dropped past the capacity.
-- `use_one_zenoh_thread`: world and robot processes run zenoh on one thread (a robot's
-  process has no separate rx/tx threads), unless the user set ZENOH_RUNTIME.
+- `use_one_zenoh_thread`: world, robot and recorder processes run zenoh on one thread (no
+  separate rx/tx threads), unless the user set ZENOH_RUNTIME.
 """
 from __future__ import annotations
 
@@ -86,16 +86,15 @@ def _thread_names(pid: int) -> set[str]:
     return names
 
 
-def test_robot_and_world_processes_run_zenoh_on_one_thread(tmp_path):
+def test_robot_world_and_recorder_processes_run_zenoh_on_one_thread(tmp_path):
     run = Run(tmp_path, "paper-platoon", "sim.duration=8.0")
     try:
         assert run.wait_started(60)
         pids = {role: run.child_pid(role, rid) for role, rid in (("robot", 2), ("world", None), ("record", None))}
         names = {role: _thread_names(pid) for role, pid in pids.items() if pid}
         assert set(names) == {"robot", "world", "record"}, pids
-        for role in ("robot", "world"):
+        for role in ("robot", "world", "record"):
             assert "app-0" in names[role] and not {"rx-0", "tx-0"} & names[role], (role, names[role])
-        assert {"rx-0", "tx-0"} <= names["record"]  # the recorder keeps zenoh's own threads
     finally:
         run.proc.send_signal(2)
         code, result, err = run.wait()
