@@ -400,15 +400,18 @@ def run(args) -> int:
         if stop:
             interrupted = True
             return 130
+        # everything the coordinator needs from here on is made before the start: the first
+        # steps are the burst every process competes in (rich's import alone is ~50 ms)
+        bar = _progress(console, args.quiet)
+        kills = [(w.start, w.robot) for w in FaultSchedule.of(sc).of_kind("kill")]
+        children = {c.name: c for c in (launcher.children if launcher else [])}
+        steps = sc.sim.steps
         coord.control("start")
         coord.started_at = time.monotonic()
         coord.startup_s = process_age()
         coord.cpu_at_start = cpu_by_role(launcher)
         coord.ready_token = node.session.liveliness().declare_token(node.keys.ready("coordinator"))
-        kills = [(w.start, w.robot) for w in FaultSchedule.of(sc).of_kind("kill")]
-        children = {c.name: c for c in (launcher.children if launcher else [])}
-        steps = sc.sim.steps
-        with _progress(console, args.quiet) as progress:
+        with bar as progress:
             task = progress.add_task("run", total=steps, simt="")
             while not stop and not coord.complete.wait(0.1):
                 coord.poll_clock()
