@@ -30,6 +30,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/world_step.py
 	$(BIN)/python benchmarks/realtime_factor.py
+	$(BIN)/python benchmarks/realtime_deadlines.py
 	test -f $(RUNS)/bench-recorder-input.mcap || $(BIN)/platoon run paper-platoon --quiet --set sim.duration=20 --record $(RUNS)/bench-recorder-input.mcap
 	$(BIN)/python benchmarks/recorder_throughput.py $(RUNS)/bench-recorder-input.mcap
 
