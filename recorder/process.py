@@ -106,6 +106,13 @@ class Recorder:
             return 0
         return min(MAX_LOG_NS, int(round(min(t, 9.2e9) * 1e9)))
 
+    def prepare(self, keys: list[str]) -> None:
+        """Work out the routes of keys the run will publish on before it starts: the first
+        message on each key cost ~0.15 ms (schema, handlers): a 20-robot run's first batch
+        took 15 ms instead of ~1.5, in its first steps; 8-12 ms with this."""
+        for key in keys:
+            self._route(key)
+
     def _route(self, key: str) -> "_Route":
         """What the recorder does with messages on `key`, worked out once per key (a bounded
         number of keys; forged keys beyond that are worked out each time)."""
@@ -367,6 +374,14 @@ class RecorderProcess:
             "publish_time": "wall time the recorder took the message from its queue [ns since Unix epoch]"})
         self.node.announce()
 
+    def keys_of_run(self, cfg) -> list[str]:
+        """The keys a run of the resolved scenario `cfg` publishes on every step."""
+        k = self.recorder.keys
+        robots = cfg.get("robots", {}).get("count", 0) if isinstance(cfg, dict) else 0
+        n = robots if isinstance(robots, int) and 0 < robots <= 1000 else 0
+        per_robot = [key for i in range(1, n + 1) for key in (k.state(i), k.sensors(i))]
+        return [k.truth, k.camera, k.clock, *per_robot]
+
     def store_config(self, data: bytes) -> None:
         text = data.decode("utf-8", errors="replace")
         self.writer.add_metadata("scenario", {"json": text})
@@ -379,6 +394,7 @@ class RecorderProcess:
             self.recorder.limits = RunLimits.from_scenario(from_json(data))
         except ValueError:  # not a scenario we can read: record without range checks
             pass
+        self.recorder.prepare(self.keys_of_run(cfg))
         if isinstance(cfg, dict):
             self.scenario_name = str(cfg.get("name", "")) or None
             section = cfg.get("recorder")
