@@ -27,7 +27,7 @@ from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Clock, Control, Ev
 from recorder.summary import RunSummary, results_table, table_title
 
 MAX_PRINTED_REJECTS = 5
-HUB_ABOVE = 30  # robots; beyond this the coordinator is the run's zenoh router (docs/runtime.md)
+HUB_FROM = 30  # robots; from this many on the coordinator is the run's zenoh router (docs/runtime.md)
 _T0 = time.monotonic()
 
 
@@ -57,7 +57,7 @@ def add_arguments(p) -> None:
                    help="folder for the children's logs (default: runs/logs/<scenario> under the current directory)")
     p.add_argument("--hub", action="store_true",
                    help="the coordinator routes every message and the children are its zenoh clients "
-                        "(one link each instead of a full mesh of peers; the default past 30 robots, "
+                        "(one link each instead of a full mesh of peers; the default from 30 robots on, "
                         "and what --secure does)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
@@ -343,8 +343,8 @@ def run(args) -> int:
     opts = BusOptions.from_args(args)
     if not args.attach and not opts.listen:
         opts.listen = [DEFAULT_ENDPOINT]
-    if not args.attach and (args.hub or sc.robots.count > HUB_ABOVE):
-        opts.mode = "router"  # a full mesh of N peers is N^2/2 links: past HUB_ABOVE robots, one hub
+    if not args.attach and (args.hub or sc.robots.count >= HUB_FROM):
+        opts.mode = "router"  # a full mesh of N peers is N^2/2 links: from HUB_FROM robots on, one hub
     secure_set, fresh_set = _secure(opts, sc, args.attach) if opts.secure is not None else (None, False)
     record = sc.recorder.enabled
     record_path = Path(args.record or f"runs/{sc.name}.mcap")
