@@ -127,6 +127,16 @@ class Keys:
         """The key of a registered channel; `rid` fills `{id}` (None: a wildcard)."""
         return BY_PATTERN[pattern].key(self.ns, rid)
 
+    def of_run(self, robots: int) -> list[str]:
+        """Every key of the current contract's data channels in a run of robots 1..`robots`
+        (per-process event keys aside): what a process can prepare for before the start."""
+        out = []
+        for ch in CHANNELS:
+            if ch.struct is None or not ch.current or "{role}" in ch.pattern:
+                continue
+            out += [ch.key(self.ns, rid) for rid in (range(1, robots + 1) if "{id}" in ch.pattern else (None,))]
+        return out
+
     def sensors(self, rid: int | str) -> str:
         return self.key("robot/{id}/sensors", rid)
 

@@ -109,7 +109,10 @@ class Recorder:
     def prepare(self, keys: list[str]) -> None:
         """Work out the routes of keys the run will publish on before it starts: the first
         message on each key cost ~0.15 ms (schema, handlers): a 20-robot run's first batch
-        took 15 ms instead of ~1.5, in its first steps; 8-12 ms with this."""
+        took 15 ms instead of ~1.5, in its first steps; 8-12 ms with this. Not past what
+        the route cache keeps (MAX_ROUTES): those would be made again anyway."""
+        if len(self._routes) + len(keys) > MAX_ROUTES:
+            return
         for key in keys:
             self._route(key)
 
@@ -374,14 +377,6 @@ class RecorderProcess:
             "publish_time": "wall time the recorder took the message from its queue [ns since Unix epoch]"})
         self.node.announce()
 
-    def keys_of_run(self, cfg) -> list[str]:
-        """The keys a run of the resolved scenario `cfg` publishes on every step."""
-        k = self.recorder.keys
-        robots = cfg.get("robots", {}).get("count", 0) if isinstance(cfg, dict) else 0
-        n = robots if isinstance(robots, int) and 0 < robots <= 1000 else 0
-        per_robot = [key for i in range(1, n + 1) for key in (k.state(i), k.sensors(i))]
-        return [k.truth, k.camera, k.clock, *per_robot]
-
     def store_config(self, data: bytes) -> None:
         text = data.decode("utf-8", errors="replace")
         self.writer.add_metadata("scenario", {"json": text})
@@ -394,7 +389,8 @@ class RecorderProcess:
             self.recorder.limits = RunLimits.from_scenario(from_json(data))
         except ValueError:  # not a scenario we can read: record without range checks
             pass
-        self.recorder.prepare(self.keys_of_run(cfg))
+        if self.recorder.limits is not None:  # a scenario we could read: its robots are known
+            self.recorder.prepare(self.recorder.keys.of_run(self.recorder.limits.robots))
         if isinstance(cfg, dict):
             self.scenario_name = str(cfg.get("name", "")) or None
             section = cfg.get("recorder")
