@@ -47,9 +47,10 @@ class RobotProcess:
         self.waiting_since = 0.0
         self.last_sensors = time.monotonic()
         self.seq = 0
-        self.timing_faults = FaultSchedule.of(scenario).for_robot(rid).of_kind("stall", "slow")
+        faults = FaultSchedule.of(scenario).for_robot(rid)
+        self.timing_faults = faults.of_kind("stall", "slow")
         self.stalled: list = []
-        self.link_faults = FaultSchedule.of(scenario).for_robot(rid).of_kind("link_loss")
+        self.link_faults = faults.of_kind("link_loss")
         self.links_lost: list = []
         self.link_down_until = 0.0
         self.neighbour_alive = self.nid is not None
@@ -87,10 +88,7 @@ class RobotProcess:
             sensors = codec.decode(codec.encode(Sensors(step=k, t=k * dt, wheel_angle_r=0.0, wheel_angle_l=0.0,
                                                         camera_frame=k, camera=fixes)), Sensors)
             self.limits.check(sensors)
-            for frame in self.camera_frames(sensors):
-                core.on_camera(frame)
-            state = core.step(sensors, neighbour).state
-            neighbour = codec.decode(codec.encode(state), State)
+            neighbour = codec.decode(codec.encode(self.compute(core, sensors, neighbour)), State)
             self.limits.check(neighbour)
         core.take_notices()
 
@@ -182,12 +180,10 @@ class RobotProcess:
         self._play_faults(sensors.t)
         if self.stop:
             return  # stopped while stalled: nothing more goes out
-        for frame in self.camera_frames(sensors):
-            self.core.on_camera(frame)
         self.node.sim_time = sensors.t
-        out = self.core.step(sensors, neighbour)
-        out.state.seq = self.seq
-        self.pub_state.put(codec.encode(out.state))
+        state = self.compute(self.core, sensors, neighbour)
+        state.seq = self.seq
+        self.pub_state.put(codec.encode(state))
         self.seq += 1
         for n in self.core.take_notices():  # e.g. the friction-circle limiter lowered the speed
             self.node.event(n.level, n.kind, n.message, robot=self.rid, step=k)
@@ -231,6 +227,13 @@ class RobotProcess:
             self.neighbour_lost_reported = False
             self.node.event("info", "neighbour_back", f"robot {self.rid} has poses from robot "
                             f"{self.nid} again at step {k}", robot=self.rid, step=k)
+
+    def compute(self, core: RobotCore, sensors: Sensors, neighbour: State | None) -> State:
+        """One step of `core`: the camera fixes inside the sensors, then the step; the
+        state to send (the run's core, or the rehearsal's throwaway one)."""
+        for frame in self.camera_frames(sensors):
+            core.on_camera(frame)
+        return core.step(sensors, neighbour).state
 
     def camera_frames(self, sensors: Sensors) -> list[CameraPoses]:
         """The fixes inside the sensors as the camera messages the core understands."""
