@@ -171,8 +171,8 @@ class Coordinator:
                     self.summary.on_camera(msg)
                 else:
                     rid = keys.robot_id(key)
-                    self.summary.on_pose(rid, msg.pose())
-                    self.summary.on_status(rid, msg.status())
+                    self.summary.on_pose(rid, msg)  # a State is read as its pose and its status
+                    self.summary.on_status(rid, msg)
 
     def on_event(self, msg: Event, key: str) -> None:
         if msg.kind in WORLD_EVENT_KINDS and key != self.node.keys.event("world"):

@@ -28,8 +28,8 @@ ENV_SECURE = "PLATOON_SECURE"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 CLIENT_CONNECT_TIMEOUT_MS = 60000
 MAX_REJECT_KEYS = 256  # distinct keys counted one by one; the rest are counted together
-REJECT_EVENTS_PER_KEY = 5
-TX_QUEUE_BATCHES = 16  # zenoh's tx queue for data, in 64 kB batches per link (zenoh's default: 2)  # rejected messages reported one by one per key; the rest only counted
+REJECT_EVENTS_PER_KEY = 5  # rejected messages reported one by one per key; the rest only counted
+TX_QUEUE_BATCHES = 16  # zenoh's tx queue for data, in 64 kB batches per link (zenoh's default: 2)
 # publisher `express` (skip zenoh's batching queue); measured in docs/runtime.md
 EXPRESS = os.environ.get("PLATOON_ZENOH_EXPRESS", "0") == "1"
 #: zenoh's runtimes (receive, transmit, accept, network) handed over to one thread
@@ -48,7 +48,6 @@ def use_one_zenoh_thread() -> None:
     opens: zenoh reads the variable once.
     """
     os.environ.setdefault("ZENOH_RUNTIME", ONE_THREAD_RUNTIME)
-
 
 
 def _split_env(name: str) -> list[str]:
