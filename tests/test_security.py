@@ -87,12 +87,16 @@ def test_a_secure_run_cannot_be_affected_by_outsiders_or_a_robot_impostor(tmp_pa
     impostor_all = []
     impostor_ear.declare_subscriber(f"{ns}/**", lambda s: impostor_all.append(str(s.key_expr)))
     forged = {"state": 0, "control": 0}
+    newest = [0]  # the newest step the impostor saw
 
-    def on_sensors(sample: zenoh.Sample) -> None:  # answer each step first, as robot 2, with full torque
-        step = msgspec.json.decode(sample.payload.to_bytes())["step"]
+    def forge_states(step: int) -> None:  # as robot 2, with full torque, for this step and the next
         for k in (step, step + 1):
             impostor.put(f"{ns}/robot/2/state", _forged_state(k))
             forged["state"] += 1
+
+    def on_sensors(sample: zenoh.Sample) -> None:  # answer each step first
+        newest[0] = msgspec.json.decode(sample.payload.to_bytes())["step"]
+        forge_states(newest[0])
 
     own_sensors = []
     impostor.declare_subscriber(f"{ns}/robot/1/sensors", lambda s: (own_sensors.append(1), on_sensors(s)))
@@ -102,6 +106,9 @@ def test_a_secure_run_cannot_be_affected_by_outsiders_or_a_robot_impostor(tmp_pa
 
     def forge() -> None:
         while not stop_forging.wait(0.02):
+            # also around the newest step seen: the steps whose sensors the impostor missed
+            # (a run of 300 steps can be over in under a second) are attacked too
+            forge_states(newest[0])
             for who in (impostor, outsider, observer):
                 for command in ("pause", "stop"):
                     who.put(f"{ns}/sim/control", codec.encode(Control(command=command, t=0.0)))
