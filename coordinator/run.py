@@ -502,7 +502,9 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
                           "cpu_by_role": coord.cpu_by_role,
                           "startup_s": coord.startup_s, "deadline_misses": deadline_misses,
                           "deadline_misses_by_robot": ws.deadline_misses_by_robot if ws is not None else None,
-                          "missing": missing, "rejected": coord.rejected,
+                          "missing": missing,
+                          "missing_truth_steps": completeness.get("missing_truth_steps", []) if completeness else [],
+                          "rejected": coord.rejected,
                           "robots": summary.rows(), "events": summary.events,
                           "recording": str(record_path) if record else None}, default=float))
     else:
@@ -518,8 +520,8 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
                       f"deadline ({100.0 * deadline_misses / max(1, ws.step * sc.robots.count):.1f} %; "
                       f"worst robot {worst + 1}: {ws.deadline_misses_by_robot[worst]})")
         if missing:
-            out.print("[yellow]recording is missing messages[/]: "
-                      + ", ".join(f"{k} {n}" for k, n in sorted(missing.items())))
+            from recorder.completeness import missing_text
+            out.print("[yellow]recording is missing messages[/]: " + missing_text(completeness), highlight=False)
         if record:
             out.print("recording: made by the attached recorder" if args.attach else f"recording: {record_path.resolve()}",
                       highlight=False)

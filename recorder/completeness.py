@@ -88,10 +88,41 @@ class Completeness:
                 missing[self.keys.state(rid)] = lost
         total = sum(missing.values())
         out = {"not_counted": not_counted} if not_counted else {}
+        gaps = self.truth_gaps(summary) if self.keys.truth in missing else []
+        if gaps:
+            out["missing_truth_steps"] = gaps
         return out | {"missing": missing, "missing_total": total, "world_summary": summary is not None,
                 "run_complete": bool(summary and summary.complete),
                 "deadline_misses": summary.deadline_misses if summary else None,
                 "complete": bool(summary and summary.complete and total == 0)}
+
+    def truth_gaps(self, summary: WorldSummary | None) -> list[list[int]]:
+        """Inclusive [first, last] ranges of steps whose truth never arrived (the world
+        publishes one per step, 0 to its last step), to say where a loss happened."""
+        if summary is None and not self.truth_steps:
+            return []
+        last = summary.step if summary is not None else max(self.truth_steps)
+        first = 0 if summary is not None else min(self.truth_steps)
+        gaps: list[list[int]] = []
+        for step in range(first, last + 1):
+            if step in self.truth_steps:
+                continue
+            if gaps and gaps[-1][1] == step - 1:
+                gaps[-1][1] = step
+            else:
+                gaps.append([step, step])
+        return gaps
+
+
+def missing_text(report: dict) -> str:
+    """"KEY N, KEY N" for a report's missing messages, with the steps of the truth that
+    never arrived (empty when nothing is missing)."""
+    missing = report.get("missing") or {}
+    text = ", ".join(f"{k} {n}" for k, n in sorted(missing.items()))
+    gaps = report.get("missing_truth_steps") or []
+    if gaps:
+        text += " (truth of step " + ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in gaps) + ")"
+    return text
 
 
 def from_metadata(metadata: dict[str, dict[str, str]]) -> dict | None:

@@ -17,7 +17,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from recorder import integrity as integrity_mod
-from recorder.completeness import contract_version, from_metadata
+from recorder.completeness import contract_version, from_metadata, missing_text
 from recorder.integrity import Integrity
 from recorder.reader import RecordingError, RecordingSummary, is_internal, read_scenario, summary
 
@@ -85,8 +85,7 @@ def print_recorder_report(report: dict | None, console: Console) -> None:
         return
     missing = report.get("missing") or {}
     if missing:
-        console.print("[yellow]missing messages[/] (published but not recorded): "
-                      + escape(", ".join(f"{k} {n}" for k, n in sorted(missing.items()))))
+        console.print("[yellow]missing messages[/] (published but not recorded): " + escape(missing_text(report)))
     if not report.get("run_complete"):
         console.print("[yellow]the run did not finish[/]" if report.get("world_summary")
                       else "[yellow]no end-of-run summary from the world (it died, or the run was cut)[/]")

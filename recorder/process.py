@@ -30,7 +30,7 @@ from protocol.limits import RunLimits
 from protocol.messages import Control, Event, WorldSummary
 from protocol.shell import settle_memory, watch_coordinator
 from recorder import live_view
-from recorder.completeness import Completeness
+from recorder.completeness import Completeness, missing_text
 from recorder.foxglove import DERIVED_FROM, FoxgloveDeriver
 from recorder.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
 from recorder.mcap_writer import (COMPRESSIONS, LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA,
@@ -303,7 +303,7 @@ class Recorder:
         report["rejected_by_key"] = dict(self.rejected_by_key)
         self.writer.add_metadata("completeness", {k: json.dumps(v) for k, v in report.items()})
         if report["missing_total"]:
-            text = "recording is missing " + ", ".join(f"{n} on {k}" for k, n in sorted(report["missing"].items()))
+            text = "recording is missing " + missing_text(report)
             self.write_event(source, "warning", "messages_missing", text)
         return report
 
@@ -551,6 +551,5 @@ def run(args: argparse.Namespace) -> int:
     else:
         log("recorder: 0 rejected messages")
     if report.get("missing_total"):
-        log("recorder: missing messages: " + ", ".join(f"{k} {n}" for k, n in sorted(report["missing"].items())),
-            file=sys.stderr)
+        log("recorder: missing messages: " + missing_text(report), file=sys.stderr)
     return 0

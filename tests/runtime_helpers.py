@@ -51,6 +51,15 @@ class Run:
         finally:
             session.close()
 
+    def recorder_log(self, lines: int = 20) -> str:
+        """The end of the recorder's and the world's logs, for a failure message."""
+        out = []
+        for name in ("record.log", "world.log"):
+            path = self.logs / name
+            text = path.read_text(errors="replace").splitlines()[-lines:] if path.exists() else ["(no log)"]
+            out.append(f"--- {name}\n" + "\n".join(text))
+        return "\n".join(out)
+
     def children(self) -> list[int]:
         """PIDs of this run's child processes (they connect to its endpoint)."""
         return [pid for pid in processes_with(self.endpoint) if pid != self.proc.pid]

@@ -25,7 +25,7 @@ def test_robots_count_alone_runs_thirty_robots_in_a_line(tmp_path):
     assert xs[0] == pytest.approx(0.6096)  # paper-platoon's leader, the others behind at the spacing
     assert all(a - b == pytest.approx(0.6096) for a, b in zip(xs, xs[1:]))
     assert all(len(topics[f"{ns}/robot/{i}/state"]) == 30 for i in range(1, 31))
-    assert result["missing"] == {}
+    assert result["missing"] == {}, (result["missing_truth_steps"], run.recorder_log())
 
 
 @pytest.mark.parametrize("kind", ["stall", "link_loss"])
@@ -69,7 +69,7 @@ def test_realtime_run_that_cannot_keep_up_reports_misses_and_what_is_missing(tmp
 def test_truncated_truth_counts_as_missing_in_the_completeness_report():
     from protocol.keys import Keys
     from protocol.messages import Truth, WorldSummary
-    from recorder.completeness import Completeness
+    from recorder.completeness import Completeness, missing_text
 
     c = Completeness(Keys("ns"))
     for step in (0, 1, 2, 5):
@@ -80,3 +80,11 @@ def test_truncated_truth_counts_as_missing_in_the_completeness_report():
     assert report["missing"] == {"ns/world/truth": 2} and not report["complete"]
     assert c.report(None)["missing"] == {"ns/world/truth": 2}  # from step gaps without a summary
     assert math.isfinite(report["missing_total"])
+    # which steps: what a user (or a failing test) needs to tell a lost start from a lost end
+    assert report["missing_truth_steps"] == [[3, 4]]
+    assert missing_text(report) == "ns/world/truth 2 (truth of step 3-4)"
+    c.on_message("ns/world/truth", Truth(step=3, t=0.03, robots=[]))
+    late = WorldSummary(step=7, t=0.07, steps=7, complete=True, mode="lockstep", published={"world/truth": 8})
+    assert c.report(late)["missing_truth_steps"] == [[4, 4], [6, 7]]
+    c.on_message("ns/world/truth", Truth(step=4, t=0.04, robots=[]))
+    assert "missing_truth_steps" not in c.report(summary) and missing_text(c.report(summary)) == ""

@@ -12,6 +12,7 @@ import json
 import os
 import re
 import stat
+import subprocess
 import threading
 import time
 
@@ -22,7 +23,7 @@ import zenoh
 from protocol import codec
 from protocol.bus import BusOptions
 from protocol.messages import Control, RobotTruth, State, Truth
-from tests.conftest import free_port, run_platoon, wait_for
+from tests.conftest import ROOT, free_port, platoon_cmd, run_platoon, wait_for
 from tests.runtime_helpers import Run, read_mcap
 
 pytestmark = pytest.mark.integration
@@ -65,10 +66,13 @@ def test_a_secure_run_cannot_be_affected_by_outsiders_or_a_robot_impostor(tmp_pa
     folder = tmp_path / "set"
     done = run_platoon("secure", "init", str(folder), "--robots", "3")
     assert done.returncode == 0, done.stderr
-    run = Run(tmp_path, "paper-platoon", STEPS, seed=4, name="attacked", extra=("--secure", str(folder)))
+    # robot 3 is started by the test (with its own credential) once every attacker is in
+    # place: the run cannot start its clock before that, however slow the machine
+    run = Run(tmp_path, "paper-platoon", STEPS, seed=4, name="attacked",
+              extra=("--secure", str(folder), "--external-robot", "3"))
     ns, ep = run.namespace, run.endpoint
 
-    # every attacker is in place before the clock starts. An observer's credential may read.
+    # an observer's credential may read
     observer = _session(ep, ns, folder, "observer")
     seen_truth = []
     observer.declare_subscriber(f"{ns}/world/truth", lambda s: seen_truth.append(1))
@@ -119,16 +123,23 @@ def test_a_secure_run_cannot_be_affected_by_outsiders_or_a_robot_impostor(tmp_pa
 
     forger = threading.Thread(target=forge, daemon=True)
     forger.start()
+    robot3 = subprocess.Popen(platoon_cmd("robot", "--id", "3", "--connect", ep, "--namespace", ns,
+                                          "--secure", str(folder)),
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert wait_for(lambda: any(r.ok for r in observer.liveliness().get(f"{ns}/ready/coordinator/0",
                                                                              timeout=0.2)), timeout=60)
         code, result, err = run.wait(timeout=120)
+        robot3_log, _ = robot3.communicate(timeout=30)
     finally:
         stop_forging.set()
         forger.join(5)
+        if robot3.poll() is None:
+            robot3.kill()
         for s in (impostor, impostor_ear, outsider, outsider_ear, observer):
             s.close()
     assert code == 0, err
+    assert robot3.returncode == 0, robot3_log
     assert result["complete"] and result["rejected"] == {}, "forgeries must not even reach a process"
     assert forged["state"] > 50 and forged["control"] > 50, forged
     assert own_sensors, "robot 1's credential may read robot 1's sensors"
