@@ -27,7 +27,12 @@ from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Clock, Control, Ev
 from recorder.summary import RunSummary, results_table, table_title
 
 MAX_PRINTED_REJECTS = 5
-HUB_FROM = 30  # robots; from this many on the coordinator is the run's zenoh router (docs/runtime.md)
+# the end of a run is the world's summary, its last message: the stop goes out after it (the
+# last clock comes before the last step's truth and camera frames), docs/contract.md
+SUMMARY_GRACE = 2.0  # wall s after the last step's clock to wait for the summary before ending without it
+# robots; from this many on the coordinator is the run's zenoh router. 30 robots stay a mesh:
+# through the hub the last truths were lost when the recorder stalled (docs/runtime.md)
+HUB_FROM = 31
 _T0 = time.monotonic()
 
 
@@ -57,8 +62,8 @@ def add_arguments(p) -> None:
                    help="folder for the children's logs (default: runs/logs/<scenario> under the current directory)")
     p.add_argument("--hub", action="store_true",
                    help="the coordinator routes every message and the children are its zenoh clients "
-                        "(one link each instead of a full mesh of peers; the default from 30 robots on, "
-                        "and what --secure does)")
+                        f"(one link each instead of a full mesh of peers; the default from {HUB_FROM} robots on, "
+                        "and what --secure does; see docs/runtime.md for a known problem)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
 
@@ -85,6 +90,7 @@ class Coordinator:
         self.step = 0
         self.t = 0.0
         self.world_summary: WorldSummary | None = None
+        self.final_clock_at: float | None = None  # monotonic time the last step's clock came
         self.complete = threading.Event()
         self.changed = threading.Event()
         self.rejects_printed = 0
@@ -105,9 +111,8 @@ class Coordinator:
         node.subscribe(k.summary, WorldSummary, self.on_world_summary, limits=self.limits)
         if live_summary:
             self._types = {k.truth: Truth, k.camera: CameraPoses}
-            node.subscribe_batched(k.truth, self.on_batch)
-            node.subscribe_batched(k.state("*"), self.on_batch)
-            node.subscribe_batched(k.camera, self.on_batch)
+            for key in (k.truth, k.state("*"), k.camera):
+                node.subscribe_batched(key, self.on_batch)
         node.watch(k.ready_all, self.on_ready)
         self.pub_control = node.publisher(k.control)
 
@@ -139,9 +144,16 @@ class Coordinator:
             return
         with self.lock:
             self.step, self.t = msg.step, msg.t
-        if msg.step >= self.sc.sim.steps:
-            self.complete.set()
+        if msg.step >= self.sc.sim.steps and self.final_clock_at is None:
+            self.final_clock_at = time.monotonic()
         self.changed.set()
+
+    def summary_overdue(self, now: float) -> bool:
+        """The last step's clock came SUMMARY_GRACE ago and the world's summary did not:
+        the run is over without it (the world died at its very end)."""
+        if self.final_clock_at is not None and now - self.final_clock_at > SUMMARY_GRACE:
+            self.complete.set()
+        return self.complete.is_set()
 
     def on_world_summary(self, msg: WorldSummary, key: str) -> None:
         with self.lock:
@@ -415,6 +427,8 @@ def run(args) -> int:
             task = progress.add_task("run", total=steps, simt="")
             while not stop and not coord.complete.wait(0.1):
                 coord.poll_clock()
+                if coord.summary_overdue(time.monotonic()):
+                    break
                 with coord.lock:
                     step, t = coord.step, coord.t
                 progress.update(task, completed=step, simt=f"t={t:6.2f}/{sc.sim.duration:g} s")

@@ -88,3 +88,34 @@ def test_truncated_truth_counts_as_missing_in_the_completeness_report():
     assert c.report(late)["missing_truth_steps"] == [[4, 4], [6, 7]]
     c.on_message("ns/world/truth", Truth(step=4, t=0.04, robots=[]))
     assert "missing_truth_steps" not in c.report(summary) and missing_text(c.report(summary)) == ""
+
+
+def test_the_last_clock_alone_ends_a_run_only_when_the_summary_is_overdue():
+    """The stop waits for the world's summary; a world that dies after its last clock
+    ends the run SUMMARY_GRACE later instead of never."""
+    import threading
+
+    from coordinator.run import SUMMARY_GRACE, Coordinator
+
+    from coordinator.scenarios import load_scenario
+    from protocol import codec
+    from protocol.limits import RunLimits
+    from protocol.messages import Clock
+
+    class LastClock:  # the clock ring, holding the last step's clock
+        def try_recv(self):
+            payload = codec.encode(Clock(step=coord.sc.sim.steps, t=coord.sc.sim.duration))
+            return type("Sample", (), {"payload": type("P", (), {"to_bytes": lambda self: payload})(),
+                                       "key_expr": "ns/sim/clock"})()
+
+    coord = object.__new__(Coordinator)  # the end-of-run logic only, without a bus
+    coord.sc = load_scenario("paper-platoon", [], None)
+    coord.limits, coord.lock, coord.changed = RunLimits.from_scenario(coord.sc), threading.Lock(), threading.Event()
+    coord.complete, coord.final_clock_at, coord._clock_sub = threading.Event(), None, LastClock()
+    assert not coord.summary_overdue(100.0)  # no last clock yet
+    coord.poll_clock()
+    assert coord.step == coord.sc.sim.steps and coord.final_clock_at is not None
+    assert not coord.complete.is_set(), "the last clock alone must not end the run: the summary comes after it"
+    coord.final_clock_at = 100.0
+    assert not coord.summary_overdue(100.0 + SUMMARY_GRACE / 2)
+    assert coord.summary_overdue(100.0 + SUMMARY_GRACE + 0.1) and coord.complete.is_set()
