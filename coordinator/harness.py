@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from coordinator.launcher import terminate
+
 #: placeholders of an external robot's command line, filled per robot
 PLACEHOLDERS = ("{connect}", "{id}", "{namespace}")
 STOP_GRACE = 20.0  # s for `platoon run` to stop its children after SIGINT (it gives them 15 s)
@@ -336,26 +338,6 @@ class Handle:
         for f in (self._stdout, self._stderr):
             if not f.closed:
                 f.close()
-
-
-def terminate(procs: list[subprocess.Popen], grace: float = 0.0) -> None:
-    """Wait `grace` s for the processes to end, then SIGTERM (3 s), then SIGKILL."""
-    for sig, wait in ((None, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0)):
-        alive = [p for p in procs if p.poll() is None]
-        if not alive:
-            return
-        for p in alive:
-            if sig is not None:
-                try:
-                    p.send_signal(sig)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + wait
-        for p in alive:
-            try:
-                p.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
 
 
 class Harness:

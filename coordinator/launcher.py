@@ -57,20 +57,24 @@ class Launcher:
 
     def stop_all(self, grace: float = 10.0) -> None:
         """Wait for children to leave on their own, then SIGTERM, then SIGKILL."""
-        deadline = time.monotonic() + grace
-        for sig, wait in ((None, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0)):
-            alive = [c for c in self.children if c.proc.poll() is None]
-            if not alive:
-                return
+        terminate([c.proc for c in self.children], grace)
+
+
+def terminate(procs: list[subprocess.Popen], grace: float = 0.0) -> None:
+    """Wait `grace` s for the processes to end, then SIGTERM (3 s), then SIGKILL."""
+    for sig, wait in ((None, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0)):
+        alive = [p for p in procs if p.poll() is None]
+        if not alive:
+            return
+        for p in alive:
             if sig is not None:
-                for c in alive:
-                    try:
-                        c.proc.send_signal(sig)
-                    except ProcessLookupError:
-                        pass
-                deadline = time.monotonic() + wait
-            for c in alive:
                 try:
-                    c.proc.wait(max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
+                    p.send_signal(sig)
+                except ProcessLookupError:
                     pass
+        deadline = time.monotonic() + wait
+        for p in alive:
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass

@@ -25,7 +25,7 @@ import yaml
 
 from coordinator.cli import build_parser
 from protocol.bus import DEFAULT_ENDPOINT
-from coordinator.harness import terminate
+from coordinator.launcher import terminate
 from tests.conftest import ROOT, free_port
 from tests.runtime_helpers import read_mcap, wait_for
 

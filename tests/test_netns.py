@@ -15,7 +15,7 @@ import pytest
 import zenoh
 
 from protocol.bus import BusOptions
-from coordinator.harness import terminate
+from coordinator.launcher import terminate
 from tests.conftest import ROOT, free_port, wait_liveliness
 from tests.runtime_helpers import events, read_mcap
 
