@@ -64,14 +64,15 @@ def colour(rid: int, alpha: float = 1.0) -> dict:
     return {"r": r, "g": g, "b": b, "a": alpha}
 
 
-def _ns(t: float) -> int:
-    """Simulation time [s] -> ns, clamped to 0 .. 9.2e9 s (the recorder's log-time range)."""
+def sim_ns(t: float) -> int:
+    """Simulation time [s] -> ns, clamped to 0 .. 9.2e9 s (NaN: 0): the log times of the
+    recording and the stamps of its Foxglove messages."""
     return round(min(t, 9.2e9) * 1e9) if t > 0 else 0
 
 
 def stamp(t: float) -> dict:
     """Foxglove time {sec, nsec} of a simulation time in seconds (clamped at 0)."""
-    ns = _ns(t)
+    ns = sim_ns(t)
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
@@ -112,7 +113,7 @@ def _transforms_template(source: str, ids: tuple) -> bytes:
 def _poses(t: float, source: str, robots) -> tuple[bytes, tuple[bytes, ...], tuple]:
     """FrameTransforms of `robots` (anything with id, x, y, phi) at time `t`, the JSON
     numbers (six per robot) it was filled with, and the robots' ids."""
-    ns = _ns(t)
+    ns = sim_ns(t)
     sec, nsec = ns // _BILLION, ns % _BILLION
     flat: list = []
     ids = []
@@ -207,7 +208,7 @@ class FoxgloveDeriver:
             def pose(msg: Pose) -> list[tuple[str, str, bytes]]:
                 encoders.add(rid)
                 h = msg.phi / 2.0
-                ns = _ns(msg.t)
+                ns = sim_ns(msg.t)
                 n = tuple(_numbers((ns // _BILLION, ns % _BILLION, msg.x, msg.y, _sin(h), _cos(h)))[1:-1].split(b","))
                 return [_TF + (tf % n,), pose_in_frame + (_POSE_IN_FRAME % n,)]
             return pose
@@ -243,7 +244,7 @@ class FoxgloveDeriver:
                 e["timestamp"] = {"sec": mark, "nsec": mark}
             raw = _enc.encode({"deletions": [], "entities": entities}).replace(b"%", b"%%")
             cached = self._scene_template = (state, raw.replace(str(mark).encode(), b"%s"), len(entities))
-        ns = _ns(t)
+        ns = sim_ns(t)
         stamp_numbers = (str(ns // _BILLION).encode(), str(ns % _BILLION).encode())
         return cached[1] % (stamp_numbers * cached[2])
 

@@ -31,7 +31,7 @@ from protocol.messages import Control, Event, WorldSummary
 from protocol.shell import settle_memory, watch_coordinator
 from recorder import live_view
 from recorder.completeness import Completeness, missing_text
-from recorder.foxglove import DERIVED_FROM, FoxgloveDeriver
+from recorder.foxglove import DERIVED_FROM, FoxgloveDeriver, sim_ns
 from recorder.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
 from recorder.mcap_writer import (COMPRESSIONS, LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA,
                                   REJECTED_SCHEMA, REJECTED_SUFFIX, RecordingWriter, SplitWriter, message_schema,
@@ -43,7 +43,6 @@ STOP_WAIT = 5.0  # wall seconds to wait after a `stop` when the world's summary 
 MAX_REJECTED_PAYLOAD = 4096  # bytes of a rejected payload kept in the file
 MAX_UNKNOWN_KEYS = 64  # keys outside the contract kept as channels; beyond that rejected
 MAX_REJECT_KEYS = 256  # distinct keys counted one by one in the rejected totals
-MAX_LOG_NS = (1 << 63) - 1
 MAX_ROUTES = 4096  # keys whose handling is kept (forged keys beyond that are worked out each time)
 
 _json_any = msgspec.json.Decoder()
@@ -100,11 +99,7 @@ class Recorder:
         self._log_t: float | None = None
         self._log_ns = 0  # ns_time(_log_t)
 
-    @staticmethod
-    def ns_time(t: float) -> int:
-        if not t > 0:  # also NaN
-            return 0
-        return min(MAX_LOG_NS, int(round(min(t, 9.2e9) * 1e9)))
+    ns_time = staticmethod(sim_ns)  # simulation time -> log time [ns]
 
     def prepare(self, keys: list[str]) -> None:
         """Work out the routes of keys the run will publish on before it starts: the first
