@@ -113,8 +113,11 @@ def test_split_duration_parts_are_complete_files(recorded):
         assert json.loads(metadata["scenario"]["json"])["name"] == "paper-single"
         truth = topics.get(f"{ns}/world/truth", [])
         if i < 3:
-            assert truth and max(truth) - min(truth) < 1_000_000_000
-            assert min(truth) >= i * 1_000_000_000 - 20_000_000  # each part starts where the last ended
+            # messages are stored in arrival order: a truth that arrives after the next step's
+            # first message lands in the next part, so a part may reach back a step or two
+            late = 20_000_000
+            assert truth and max(truth) - min(truth) < 1_000_000_000 + late
+            assert min(truth) >= i * 1_000_000_000 - late  # each part starts where the last ended
     assert "completeness" in parts[-1][1]
     assert str(paths[0]) in logs["by_time"]
     # nothing lost or doubled at the seams
