@@ -52,11 +52,10 @@ window after the slip starts.
 """
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass
-
-import numpy as np
 
 from protocol.messages import CameraPoses
 from protocol.scenario import Scenario
@@ -360,8 +359,15 @@ class FrictionEstimator:
         """The camera's axle position at t, interpolated between frames (None without frames)."""
         if not self._cam:
             return None
-        cam = np.asarray(self._cam)
-        return float(np.interp(t, cam[:, 0], cam[:, 1])), float(np.interp(t, cam[:, 0], cam[:, 2]))
+        cam = self._cam
+        if t <= cam[0][0]:
+            return cam[0][1], cam[0][2]
+        if t >= cam[-1][0]:
+            return cam[-1][1], cam[-1][2]
+        j = bisect.bisect_right(cam, t, key=lambda f: f[0]) - 1  # cam[j] <= t < cam[j + 1]
+        (t0, x0, y0, _), (t1, x1, y1, _) = cam[j], cam[j + 1]
+        # numpy.interp's formula, so that positions are the same to the bit
+        return (x1 - x0) / (t1 - t0) * (t - t0) + x0, (y1 - y0) / (t1 - t0) * (t - t0) + y0
 
     def latest_fix(self) -> tuple[float, float, float, float] | None:
         """(capture time, x, y, phi) of the newest camera frame of this robot, or None."""

@@ -38,8 +38,6 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
-
 from protocol.messages import Pose
 from protocol.scenario import Scenario
 from robot_agent.odometry import arc_step
@@ -158,11 +156,11 @@ class ProfileClock:
         self.t = 0.0
         self.tau = 0.0
         if span is not None:
-            ts = np.arange(0.0, max(until, profile.v.t[-1]) + self.SAMPLE, self.SAMPLE)
-            v = np.array([profile.v(x) for x in ts])
-            w = np.array([profile.omega(x) for x in ts])
-            self._dist = np.array([profile.v.integral(0.0, x) for x in ts])
-            self._kappa = np.where(np.abs(v) > KAPPA_MIN_SPEED, np.abs(w) / np.maximum(np.abs(v), 1e-12), 0.0)
+            n = math.ceil((max(until, profile.v.t[-1]) + self.SAMPLE) / self.SAMPLE)
+            ts = [i * self.SAMPLE for i in range(n)]
+            self._dist = [profile.v.integral(0.0, x) for x in ts]
+            self._kappa = [abs(w) / max(abs(v), 1e-12) if abs(v) > KAPPA_MIN_SPEED else 0.0
+                           for v, w in ((profile.v(x), profile.omega(x)) for x in ts)]
         self.g = self._scale(0.0)
 
     def _scale(self, tau: float) -> float:
@@ -170,9 +168,9 @@ class ProfileClock:
         g = self.governor(v, w)
         if self.span is not None:
             d = self.profile.v.integral(0.0, tau)
-            lo, hi = np.searchsorted(self._dist, [d - self.span(v), d], side="left")
-            hi = min(max(hi, lo + 1), len(self._kappa))
-            kappa = float(self._kappa[lo:hi].max()) if hi > lo else 0.0
+            lo = bisect.bisect_left(self._dist, d - self.span(v))
+            hi = min(max(bisect.bisect_left(self._dist, d), lo + 1), len(self._kappa))
+            kappa = max(self._kappa[lo:hi]) if hi > lo else 0.0
             if kappa > 0.0:
                 g = min(g, self.governor(v, v * kappa))
         return min(1.0, max(0.0, g))

@@ -274,3 +274,19 @@ def test_spill_reopens_the_estimate():
     before = [mu for t, _, mu, _ in rows if 2.0 < t < 3.0]
     assert all(abs(mu - 0.192) < 0.1 * 0.192 for mu in before)
     assert abs(rows[-1][2] - 0.12) < 0.1 * 0.12
+
+
+def test_camera_position_interpolates_between_frames_like_numpy():
+    """The robot runs without numpy (it starts faster); its interpolation of the camera
+    history must give numpy.interp's values to the bit, before, between, on and after frames."""
+    rng = np.random.default_rng(3)
+    est = make()
+    assert est.camera_position(0.1) is None
+    times = np.cumsum(rng.uniform(0.01, 0.05, 40))
+    for frame, tc in enumerate(times):
+        est.on_camera(CameraPoses(t=tc, t_capture=tc, frame=frame, robots=[
+            CameraRobot(id=1, x=float(rng.normal()), y=float(rng.normal()), phi=0.0)]))
+    xs = [x for _, x, _, _ in est._cam]
+    ys = [y for _, _, y, _ in est._cam]
+    for t in [0.0, times[0], *rng.uniform(times[0], times[-1], 200), *times[5:8], times[-1], times[-1] + 1.0]:
+        assert est.camera_position(float(t)) == (float(np.interp(t, times, xs)), float(np.interp(t, times, ys)))
