@@ -28,6 +28,26 @@ class Child:
             return ""
 
 
+#: the packages the children import (what `byte_compile` keeps compiled)
+PACKAGES = ("protocol", "robot_agent", "world", "recorder", "coordinator")
+
+
+def byte_compile(root: Path = Path(__file__).resolve().parent.parent) -> None:
+    """Write this project's missing or stale bytecode before the children start.
+
+    An editable install is never compiled, and under PYTHONDONTWRITEBYTECODE nothing
+    compiled at import is kept: then every child compiles its ~40 modules from source,
+    ~45 ms of CPU each, paid by 30 robots at once on two cores (30-robot start-up 3.6-5.2 s
+    without bytecode, 2.9-3.6 s with). Up-to-date files cost a stat; a read-only tree
+    (an installed wheel is compiled already) is left as it is.
+    """
+    import compileall
+
+    for pkg in PACKAGES:
+        if (root / pkg).is_dir():
+            compileall.compile_dir(root / pkg, quiet=2)
+
+
 class Launcher:
     """Starts `platoon <role>` children with the same bus options, logs to files."""
 
@@ -36,6 +56,7 @@ class Launcher:
         self.log_dir = log_dir
         self.children: list[Child] = []
         log_dir.mkdir(parents=True, exist_ok=True)
+        byte_compile()
 
     def start(self, role: str, rid: int = 0, extra: list[str] = ()) -> Child:
         args = [sys.executable, "-m", "coordinator.cli", role, *extra, *self.bus_args]

@@ -27,3 +27,20 @@ def test_a_role_imports_none_of_the_heavy_packages_it_does_not_use(module, allow
     imported = _imported(module)
     assert module.split(".")[0] in imported and "zenoh" in imported
     assert imported & HEAVY == allowed
+
+
+def test_the_launcher_compiles_the_childrens_code_even_when_python_would_not(tmp_path):
+    """Editable installs and PYTHONDONTWRITEBYTECODE leave no bytecode: without it each of
+    30 robots would compile its modules from source at start-up."""
+    import os
+    import shutil
+
+    for pkg in ("protocol", "robot_agent"):
+        shutil.copytree(ROOT / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    code = "import sys; from pathlib import Path; from coordinator.launcher import byte_compile; byte_compile(Path(sys.argv[1]))"
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=ROOT, env=env, check=True)
+    for module in ("protocol/bus.py", "robot_agent/core.py", "robot_agent/process.py"):
+        src = tmp_path / module
+        cached = src.parent / "__pycache__" / f"{src.stem}.{sys.implementation.cache_tag}.pyc"
+        assert cached.is_file(), module
