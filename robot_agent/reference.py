@@ -301,16 +301,17 @@ class ReferenceGenerator:
         """Reference at time t; `fresh` says whether this step's neighbour pose arrived;
         v_self: the robot's own speed (for a speed-dependent spacing)."""
         if self.clock is None:
+            tau = t
             v_r, w_r = self.profile.at(t)
-            vx, vy, vphi = self.virtual.pose_at(t)
         else:
             tau, g = self.clock.at(t)
             self.speed_scale = g
             v_r, w_r = self.profile.at(tau)
             v_r, w_r = g * v_r, g * w_r
-            vx, vy, vphi = self.virtual.pose_at(tau)
         if self.neighbour_id is None or t < self.coordination_start or self.last_neighbour is None:
-            return Reference(vx, vy, vphi, v_r, w_r, "virtual")
+            # integrated only while it is tracked: a follower never goes back to it (a fifth
+            # of a follower's step went into integrating a pose nobody used)
+            return Reference(*self.virtual.pose_at(tau), v_r, w_r, "virtual")
         source = "neighbour" if fresh else "extrapolated"
         if self.follow_path:
             return self._along_path(t, fresh, v_self, v_r, source)
