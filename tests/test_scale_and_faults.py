@@ -66,6 +66,21 @@ def test_realtime_run_that_cannot_keep_up_reports_misses_and_what_is_missing(tmp
     assert "deadline misses" in text
 
 
+def test_realtime_starts_its_clock_once_every_robot_answered_step_zero(tmp_path):
+    """A robot slow to give its first answer (here stalled 0.5 s in step 0) delays the
+    start instead of missing the first 50 deadlines: the first exchange sets up links."""
+    run = Run(tmp_path, "paper-platoon", "sim.duration=1.0", "sim.mode=\"realtime\"",
+              "faults=[{kind=\"stall\", robot=2, t=0.0, duration=0.5}]")
+    code, result, err = run.wait(timeout=120)
+    assert code == 0, err
+    assert not any(r["failed"] for r in result["robots"])
+    assert result["deadline_misses_by_robot"][1] <= 5, result["deadline_misses_by_robot"]  # ~50 before
+    truth = sorted(read_mcap(run.mcap)[f"{run.namespace}/world/truth"])  # by log time (simulation)
+    received = [wall for _, wall, _ in truth]  # the recorder's wall clock
+    assert received[1] - received[0] > 0.4e9  # step 1 waited for robot 2's first answer
+    assert 0.8e9 < received[-1] - received[1] < 1.3e9  # then 99 steps at the wall clock's pace
+
+
 def test_truncated_truth_counts_as_missing_in_the_completeness_report():
     from protocol.keys import Keys
     from protocol.messages import Truth, WorldSummary

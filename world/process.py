@@ -237,8 +237,17 @@ class WorldProcess:
             self.advance()
 
     def run_realtime(self, steps: int) -> None:
-        """Paced by the wall clock; the last command received is held (zero-order hold)."""
-        t0 = time.monotonic()
+        """Paced by the wall clock; the last command received is held (zero-order hold).
+
+        Step 0 is a synchronised start: its answers are awaited as in lockstep, and the
+        wall clock starts when they are in. The first message on each link costs far more
+        than the next ones (with 20 robots the last robot had its step-0 sensors 14 ms
+        after they went out), which says nothing about keeping up.
+        """
+        if steps > 0 and not self.stop:
+            self.publish_step()
+            self.await_first_answers()
+        t0 = time.monotonic() - self.step * self.dt
         while self.step < steps and not self.stop:
             self.publish_step()
             next_tick = t0 + (self.step + 1) * self.dt
@@ -259,6 +268,26 @@ class WorldProcess:
                 silent = [int(i) + 1 for i in np.flatnonzero(self.active & (silent_for > self.sc.sim.lockstep_timeout))]
             for rid in silent:
                 self.fail(rid, f"no state for {self.sc.sim.lockstep_timeout:g} s")
+            self.advance()
+
+    def await_first_answers(self) -> None:
+        """Real time: wait for every live robot's answer to step 0, failing the silent ones
+        after `sim.lockstep_timeout`, then advance to step 1."""
+        deadline = time.monotonic() + self.sc.sim.lockstep_timeout
+        while not self.stop:
+            for msg, key in self.state_queue.take():
+                self.on_state(msg, key)
+            with self.cond:
+                missing = self.active & ~self.answered
+            if not missing.any():
+                break
+            if time.monotonic() > deadline:
+                for i in np.flatnonzero(missing):
+                    self.fail(int(i) + 1, f"no state for step 0 within the lockstep timeout "
+                                          f"({self.sc.sim.lockstep_timeout:g} s)")
+                break
+            time.sleep(0.0005)
+        if not self.stop:
             self.advance()
 
     def summary(self, steps: int) -> WorldSummary:
