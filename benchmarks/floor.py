@@ -8,6 +8,9 @@ world goes on once all N answers are in.
 - bare: just that.
 - platoon: also what the mission needs: each robot receives its predecessor's answer
   (the ring) and one more process (a naive recorder) subscribes to everything.
+- combined (`python benchmarks/floor.py --combined N`): the platoon floor with the world's
+  N messages of a step sent as one message of N x 150 bytes, to which every robot
+  subscribes: what one sensors message for all robots would let the world save.
 
 `floor_steps_per_s(n, platoon=True)` returns steps per second; `python benchmarks/floor.py
 N` prints both floors. Used by benchmarks/realtime_factor.py to put `platoon run` against
@@ -50,12 +53,13 @@ def _direct(fn):
     return zenoh.handlers.Callback(fn, indirect=False)
 
 
-def robot_main(ns: str, connect: str, rid: int, n: int, platoon: bool) -> None:
+def robot_main(ns: str, connect: str, rid: int, n: int, platoon: bool, combined: bool = False) -> None:
     import zenoh
 
     s = _session(None, [connect])
     pub = s.declare_publisher(f"{ns}/robot/{rid}/out")
-    subs = [s.declare_subscriber(f"{ns}/robot/{rid}/in", _direct(lambda sample: pub.put(PAYLOAD_OUT)))]
+    key = f"{ns}/robots/in" if combined else f"{ns}/robot/{rid}/in"
+    subs = [s.declare_subscriber(key, _direct(lambda sample: pub.put(PAYLOAD_OUT)))]
     if platoon and n > 1:
         pred = n if rid == 1 else rid - 1
         subs.append(s.declare_subscriber(f"{ns}/robot/{pred}/out", _direct(lambda sample: None)))
@@ -85,8 +89,10 @@ def recorder_main(ns: str, connect: str) -> None:
     s.close()
 
 
-def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: int = 100) -> float:
-    """Lockstep steps per second of the floor for `n` robots (world in this process)."""
+def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: int = 100,
+                      combined: bool = False) -> float:
+    """Lockstep steps per second of the floor for `n` robots (world in this process);
+    `combined`: one message for all robots per step instead of one each."""
     ns = f"floor{_free_port()}"
     ep = f"tcp/127.0.0.1:{_free_port()}"
     world = _session(ep, [])
@@ -101,7 +107,10 @@ def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: in
                 cond.notify()
 
     sub = world.declare_subscriber(f"{ns}/robot/*/out", _direct(on_answer))
-    pubs = [world.declare_publisher(f"{ns}/robot/{i}/in") for i in range(1, n + 1)]
+    if combined:
+        pubs, payload = [world.declare_publisher(f"{ns}/robots/in")], PAYLOAD_IN * n
+    else:
+        pubs, payload = [world.declare_publisher(f"{ns}/robot/{i}/in") for i in range(1, n + 1)], PAYLOAD_IN
     alive = set()
     live = world.liveliness().declare_subscriber(f"{ns}/alive/**", lambda s: alive.add(str(s.key_expr)))
     kids = []
@@ -109,7 +118,8 @@ def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: in
         roles = [["robot", str(i)] for i in range(1, n + 1)] + ([["recorder", "0"]] if platoon else [])
         for role in roles:
             kids.append(subprocess.Popen([sys.executable, __file__, "--child", ns, ep, str(n),
-                                          "1" if platoon else "0", *role], stdin=subprocess.PIPE))
+                                          "1" if platoon else "0", "1" if combined else "0", *role],
+                                         stdin=subprocess.PIPE))
         deadline = time.monotonic() + 120
         while len(alive) < len(roles) and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -121,7 +131,7 @@ def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: in
             with cond:
                 answered[0] = 0
             for p in pubs:
-                p.put(PAYLOAD_IN)
+                p.put(payload)
             with cond:
                 if not cond.wait_for(lambda: answered[0] >= n, timeout=10):
                     raise RuntimeError(f"floor: only {answered[0]} of {n} answers at step {k}")
@@ -146,15 +156,19 @@ def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: in
 
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
-        ns, ep, n, platoon, role, rid = sys.argv[2:8]
+        ns, ep, n, platoon, combined, role, rid = sys.argv[2:9]
         if role == "robot":
-            robot_main(ns, ep, int(rid), int(n), platoon == "1")
+            robot_main(ns, ep, int(rid), int(n), platoon == "1", combined == "1")
         else:
             recorder_main(ns, ep)
         return
-    for n in [int(a) for a in sys.argv[1:]] or [3]:
-        print(json.dumps({"robots": n, "bare_floor_steps_per_s": round(floor_steps_per_s(n, False), 1),
-                          "floor_steps_per_s": round(floor_steps_per_s(n, True), 1)}), flush=True)
+    combined = "--combined" in sys.argv[1:]
+    for n in [int(a) for a in sys.argv[1:] if a != "--combined"] or [3]:
+        row = {"robots": n, "bare_floor_steps_per_s": round(floor_steps_per_s(n, False), 1),
+               "floor_steps_per_s": round(floor_steps_per_s(n, True), 1)}
+        if combined:
+            row["combined_floor_steps_per_s"] = round(floor_steps_per_s(n, True, combined=True), 1)
+        print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":
