@@ -11,6 +11,9 @@ world goes on once all N answers are in.
 - combined (`python benchmarks/floor.py --combined N`): the platoon floor with the world's
   N messages of a step sent as one message of N x 150 bytes, to which every robot
   subscribes: what one sensors message for all robots would let the world save.
+- bundled (`--bundled N`): the platoon floor with a recorder that gets the step in one
+  delivery: the world sends it one message with the step's N inputs and the N answers it
+  received, and the recorder subscribes to nothing else.
 
 `floor_steps_per_s(n, platoon=True)` returns steps per second; `python benchmarks/floor.py
 N` prints both floors. Used by benchmarks/realtime_factor.py to put `platoon run` against
@@ -73,7 +76,7 @@ def robot_main(ns: str, connect: str, rid: int, n: int, platoon: bool, combined:
     del zenoh
 
 
-def recorder_main(ns: str, connect: str) -> None:
+def recorder_main(ns: str, connect: str, bundled: bool = False) -> None:
     s = _session(None, [connect])
     count = [0]
 
@@ -81,7 +84,7 @@ def recorder_main(ns: str, connect: str) -> None:
         count[0] += 1
         sample.payload.to_bytes()
 
-    sub = s.declare_subscriber(f"{ns}/**", _direct(on))
+    sub = s.declare_subscriber(f"{ns}/record" if bundled else f"{ns}/**", _direct(on))
     token = s.liveliness().declare_token(f"{ns}/alive/recorder/0")
     sys.stdin.read()
     sub.undeclare()
@@ -90,18 +93,23 @@ def recorder_main(ns: str, connect: str) -> None:
 
 
 def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: int = 100,
-                      combined: bool = False) -> float:
+                      combined: bool = False, bundled: bool = False) -> float:
     """Lockstep steps per second of the floor for `n` robots (world in this process);
-    `combined`: one message for all robots per step instead of one each."""
+    `combined`: one message for all robots per step instead of one each; `bundled`: the
+    recorder gets one message per step from the world instead of subscribing to all."""
     ns = f"floor{_free_port()}"
     ep = f"tcp/127.0.0.1:{_free_port()}"
     world = _session(ep, [])
     cond = threading.Condition()
     answered = [0]
 
+    answers: list[bytes] = []
+
     def on_answer(sample) -> None:
-        sample.payload.to_bytes()
+        data = sample.payload.to_bytes()
         with cond:
+            if bundled:
+                answers.append(data)
             answered[0] += 1
             if answered[0] >= n:
                 cond.notify()
@@ -111,6 +119,7 @@ def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: in
         pubs, payload = [world.declare_publisher(f"{ns}/robots/in")], PAYLOAD_IN * n
     else:
         pubs, payload = [world.declare_publisher(f"{ns}/robot/{i}/in") for i in range(1, n + 1)], PAYLOAD_IN
+    record = world.declare_publisher(f"{ns}/record") if bundled else None
     alive = set()
     live = world.liveliness().declare_subscriber(f"{ns}/alive/**", lambda s: alive.add(str(s.key_expr)))
     kids = []
@@ -118,7 +127,8 @@ def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: in
         roles = [["robot", str(i)] for i in range(1, n + 1)] + ([["recorder", "0"]] if platoon else [])
         for role in roles:
             kids.append(subprocess.Popen([sys.executable, __file__, "--child", ns, ep, str(n),
-                                          "1" if platoon else "0", "1" if combined else "0", *role],
+                                          "1" if platoon else "0", "1" if combined else "0",
+                                          "1" if bundled else "0", *role],
                                          stdin=subprocess.PIPE))
         deadline = time.monotonic() + 120
         while len(alive) < len(roles) and time.monotonic() < deadline:
@@ -130,8 +140,11 @@ def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: in
                 t0 = time.perf_counter()
             with cond:
                 answered[0] = 0
+                done, answers[:] = b"".join(answers), []
             for p in pubs:
                 p.put(payload)
+            if record is not None:  # this step's inputs and the last step's answers, in one
+                record.put(payload * (1 if combined else n) + done)
             with cond:
                 if not cond.wait_for(lambda: answered[0] >= n, timeout=10):
                     raise RuntimeError(f"floor: only {answered[0]} of {n} answers at step {k}")
@@ -149,6 +162,8 @@ def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: in
                 kid.kill()
         live.undeclare()
         sub.undeclare()
+        if record is not None:
+            record.undeclare()
         for p in pubs:
             p.undeclare()
         world.close()
@@ -156,18 +171,20 @@ def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: in
 
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
-        ns, ep, n, platoon, combined, role, rid = sys.argv[2:9]
+        ns, ep, n, platoon, combined, bundled, role, rid = sys.argv[2:10]
         if role == "robot":
             robot_main(ns, ep, int(rid), int(n), platoon == "1", combined == "1")
         else:
-            recorder_main(ns, ep)
+            recorder_main(ns, ep, bundled == "1")
         return
-    combined = "--combined" in sys.argv[1:]
-    for n in [int(a) for a in sys.argv[1:] if a != "--combined"] or [3]:
+    shapes = {"--combined", "--bundled"}
+    asked = shapes & set(sys.argv[1:])
+    for n in [int(a) for a in sys.argv[1:] if a not in shapes] or [3]:
         row = {"robots": n, "bare_floor_steps_per_s": round(floor_steps_per_s(n, False), 1),
                "floor_steps_per_s": round(floor_steps_per_s(n, True), 1)}
-        if combined:
-            row["combined_floor_steps_per_s"] = round(floor_steps_per_s(n, True, combined=True), 1)
+        for shape in sorted(asked):
+            name = shape[2:]
+            row[f"{name}_floor_steps_per_s"] = round(floor_steps_per_s(n, True, **{name: True}), 1)
         print(json.dumps(row), flush=True)
 
 
