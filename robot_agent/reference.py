@@ -309,8 +309,8 @@ class ReferenceGenerator:
             v_r, w_r = self.profile.at(tau)
             v_r, w_r = g * v_r, g * w_r
         if self.neighbour_id is None or t < self.coordination_start or self.last_neighbour is None:
-            # integrated only while it is tracked: a follower never goes back to it (a fifth
-            # of a follower's step went into integrating a pose nobody used)
+            # integrated only while it is tracked: a follower never goes back to it, and
+            # need not integrate a pose nobody uses
             return Reference(*self.virtual.pose_at(tau), v_r, w_r, "virtual")
         source = "neighbour" if fresh else "extrapolated"
         if self.follow_path:
