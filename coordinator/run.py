@@ -46,7 +46,8 @@ def _foxglove_address(text: str) -> str:
 def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=None, help="random seed (surface texture, camera noise)")
     p.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
-                   help="lockstep (default, deterministic) or realtime (paced by the wall clock)")
+                   help="lockstep (default, deterministic) or realtime (paced by the wall clock from step 1, "
+                        "once every robot has answered step 0; a state not in by the next tick is a deadline miss)")
     p.add_argument("--record", default=None, metavar="FILE", type=out_file,
                    help="MCAP file to record to (default runs/<scenario>.mcap under the current directory)")
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
