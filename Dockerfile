@@ -9,6 +9,8 @@ COPY coordinator coordinator
 COPY recorder recorder
 COPY scenarios scenarios
 RUN pip install --no-cache-dir -e .
+# an editable install has no bytecode: without it every container compiles its modules at start
+RUN python -m compileall -q protocol world robot_agent coordinator recorder
 # compile the physics kernel once at build time (numba caches it), so no container pays ~3 s at start
 RUN python -c "import numpy as np; from protocol.scenario import from_dict; from world.dynamics import WorldCore; s = from_dict({}); WorldCore(s.params, s, np.zeros((1, 3)))"
 ENV PYTHONUNBUFFERED=1
