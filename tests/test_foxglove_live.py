@@ -47,6 +47,7 @@ def watch(port: int, want: set[str], seconds: float = 60):
         try:
             _watch_once(port, want, deadline, done, advertised, got, times)
         except ConnectionClosed:  # the server drops a client that falls behind (a loaded machine): reconnect
+            got.setdefault("(reconnects)", []).append(None)
             continue
         except OSError:  # the server is gone (the run ended): keep what was received
             break
@@ -89,6 +90,8 @@ def _check(advertised, got, times, ns: str, duration: float) -> None:
     assert advertised["/foxglove/tf"]["schemaName"] == "foxglove.FrameTransforms"
     assert advertised["/foxglove/tf"]["encoding"] == "json"
     assert advertised[f"{ns}/robot/1/state"]["schemaName"] == "platoon.State"
+    counts = {topic: len(v) for topic, v in got.items()}
+    assert all(counts.get(topic) for topic in ("/foxglove/tf", "/foxglove/robot_1/encoder_pose")), counts
     tf = got["/foxglove/tf"]
     children = {t["child_frame_id"] for _, m in tf for t in m["transforms"]}
     assert {"robot_1/truth", "robot_1/encoder"} <= children
@@ -118,8 +121,9 @@ def test_run_and_replay_served_live(tmp_path):
 
     # the recording, replayed live: same channels, the derived ones made anew
     fox2 = free_port()
+    # --delay: the watcher is connected before the 4 s of replay start (CI once saw none of its tf)
     replay = subprocess.Popen(platoon_cmd("replay", str(run.mcap), "--foxglove", str(fox2), "--wait", "0",
-                                          "--namespace", run.namespace + "r", "--quiet"),
+                                          "--delay", "1", "--namespace", run.namespace + "r", "--quiet"),
                               cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         advertised, got, times = watch(fox2, want)
