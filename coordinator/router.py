@@ -10,7 +10,7 @@ import json
 
 import zenoh
 
-from protocol.bus import StopFlag, check_endpoint
+from protocol.bus import StopFlag, check_endpoint, zenoh_log_to_stdout
 
 
 def run(args) -> int:
@@ -28,6 +28,7 @@ def run(args) -> int:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     stop = StopFlag()
+    zenoh_log_to_stdout()
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:

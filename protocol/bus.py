@@ -50,6 +50,13 @@ def use_one_zenoh_thread() -> None:
     os.environ.setdefault("ZENOH_RUNTIME", ONE_THREAD_RUNTIME)
 
 
+def zenoh_log_to_stdout() -> None:
+    """zenoh's own log on stdout, as RUST_LOG asks (e.g. `RUST_LOG=zenoh=warn`; unset:
+    nothing). For the children, whose stdout is their log file; not the coordinator,
+    whose stdout is the user's terminal or `--json`."""
+    zenoh.try_init_log_from_env()
+
+
 def _split_env(name: str) -> list[str]:
     return [part.strip() for part in os.environ.get(name, "").split(",") if part.strip()]
 

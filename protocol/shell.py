@@ -16,7 +16,7 @@ import threading
 import time
 from typing import Callable, Protocol
 
-from protocol.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread
+from protocol.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread, zenoh_log_to_stdout
 from protocol.scenario import Scenario, ScenarioError, expected_processes, from_json
 
 COORDINATOR_GRACE = 1.0  # s a missing coordinator token is tolerated (a blip is not a death)
@@ -77,6 +77,7 @@ def run_process(args, role: str, rid: int, build: Callable[[Node, Scenario, Stop
     """The whole life of a world or robot process; returns its exit status."""
     log = setup_logging(role, rid)
     use_one_zenoh_thread()
+    zenoh_log_to_stdout()
     stop = StopFlag()
     try:
         node = Node(BusOptions.from_args(args), role, rid)

@@ -24,7 +24,7 @@ from pathlib import Path
 import msgspec
 
 from protocol import codec
-from protocol.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread
+from protocol.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread, zenoh_log_to_stdout
 from protocol.keys import CONTRACT_VERSION, Keys
 from protocol.limits import RunLimits
 from protocol.messages import Control, Event, WorldSummary
@@ -476,6 +476,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Record until SIGINT/SIGTERM or a `stop` on NS/sim/control; 0 on a clean finish."""
     use_one_zenoh_thread()  # its samples wait in zenoh's queue: no callback of its own blocks
+    zenoh_log_to_stdout()
     quiet = getattr(args, "quiet", False)
 
     def log(*parts, file=None):

@@ -209,3 +209,18 @@ def test_realtime_mode_keeps_pace_with_the_wall_clock(platoon_run):
     topics = read_mcap(result.recording)
     done = [e for e in events(topics, result.namespace) if e["kind"] == "run_complete"]
     assert done and "deadline misses" in done[0]["message"]
+
+
+def test_rust_log_puts_zenohs_log_in_the_childrens_logs_and_keeps_json_clean(tmp_path):
+    """RUST_LOG turns on zenoh's own log for debugging the bus; it goes to each child's log
+    file, never to the coordinator's stdout, where `--json` must stay one JSON object."""
+    from tests.conftest import free_port, run_platoon
+
+    logs = tmp_path / "logs"
+    res = run_platoon("run", "paper-platoon", "--set", "sim.duration=0.1", "--json", "--quiet", "--no-record",
+                      "--listen", f"tcp/127.0.0.1:{free_port()}", "--log-dir", str(logs),
+                      env={"RUST_LOG": "zenoh=info"})
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["complete"] is True
+    for name in ("world", "robot-1"):
+        assert "zenoh::" in (logs / f"{name}.log").read_text(), name
