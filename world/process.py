@@ -27,6 +27,7 @@ from world.truth import camera_message, truth_message
 
 TOKEN_GRACE = 0.3  # s between a robot's token going and the robot being failed
 STATE_QUEUE_PER_ROBOT = 64  # real time: states queued per robot between two ticks before the oldest drop
+QUEUE_POLL = 0.0005  # s between looks at the queued states while real time awaits step 0's answers
 CLOCK_EVERY = 10  # steps between `sim/clock` messages (progress only; every message carries t)
 
 
@@ -203,20 +204,27 @@ class WorldProcess:
         return False
 
     def wait_commands(self) -> None:
-        """Lockstep: wait until every live robot answered this step, failing the silent ones."""
+        """Wait until every live robot answered this step, failing the silent ones: every
+        lockstep step, and step 0 of a real-time run, whose answers wait in zenoh's queue
+        (no callback wakes this thread: it takes them and looks again every QUEUE_POLL s)."""
         deadline = time.monotonic() + self.sc.sim.lockstep_timeout
-        with self.cond:
-            while not self.stop:
+        while True:
+            if self.state_queue is not None:  # outside the lock: on_state may publish events
+                for msg, key in self.state_queue.take():
+                    self.on_state(msg, key)
+            with self.cond:
+                if self.stop:
+                    return
                 missing = self.active & ~self.answered
                 if not missing.any() and not self.paused:
                     return
                 remaining = deadline - time.monotonic()
                 if remaining <= 0 and not self.paused:
+                    late = [int(i) + 1 for i in np.flatnonzero(missing)]
                     break
                 if self.paused:
                     deadline = time.monotonic() + self.sc.sim.lockstep_timeout
-                self.cond.wait(min(0.05, max(remaining, 0.001)))
-            late = [] if self.stop else [int(i) + 1 for i in np.flatnonzero(self.active & ~self.answered)]
+                self.cond.wait(QUEUE_POLL if self.state_queue is not None else min(0.05, max(remaining, 0.001)))
         for rid in late:  # ints, for the wire
             self.fail(rid, f"no state for step {self.step} within the lockstep timeout "
                            f"({self.sc.sim.lockstep_timeout:g} s)")
@@ -246,7 +254,9 @@ class WorldProcess:
         """
         if steps > 0 and not self.stop:
             self.publish_step()
-            self.await_first_answers()
+            self.wait_commands()
+            if not self.stop:
+                self.advance()
         t0 = time.monotonic() - self.step * self.dt
         while self.step < steps and not self.stop:
             self.publish_step()
@@ -268,26 +278,6 @@ class WorldProcess:
                 silent = [int(i) + 1 for i in np.flatnonzero(self.active & (silent_for > self.sc.sim.lockstep_timeout))]
             for rid in silent:
                 self.fail(rid, f"no state for {self.sc.sim.lockstep_timeout:g} s")
-            self.advance()
-
-    def await_first_answers(self) -> None:
-        """Real time: wait for every live robot's answer to step 0, failing the silent ones
-        after `sim.lockstep_timeout`, then advance to step 1."""
-        deadline = time.monotonic() + self.sc.sim.lockstep_timeout
-        while not self.stop:
-            for msg, key in self.state_queue.take():
-                self.on_state(msg, key)
-            with self.cond:
-                missing = self.active & ~self.answered
-            if not missing.any():
-                break
-            if time.monotonic() > deadline:
-                for i in np.flatnonzero(missing):
-                    self.fail(int(i) + 1, f"no state for step 0 within the lockstep timeout "
-                                          f"({self.sc.sim.lockstep_timeout:g} s)")
-                break
-            time.sleep(0.0005)
-        if not self.stop:
             self.advance()
 
     def summary(self, steps: int) -> WorldSummary:
