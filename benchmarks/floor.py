@@ -140,7 +140,8 @@ def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: in
                 t0 = time.perf_counter()
             with cond:
                 answered[0] = 0
-                done, answers[:] = b"".join(answers), []
+                if record is not None:
+                    done, answers[:] = b"".join(answers), []
             for p in pubs:
                 p.put(payload)
             if record is not None:  # this step's inputs and the last step's answers, in one
