@@ -30,8 +30,8 @@ MAX_PRINTED_REJECTS = 5
 # the end of a run is the world's summary, its last message: the stop goes out after it (the
 # last clock comes before the last step's truth and camera frames), docs/contract.md
 SUMMARY_GRACE = 2.0  # wall s after the last step's clock to wait for the summary before ending without it
-# robots; from this many on the coordinator is the run's zenoh router. 30 robots stay a mesh:
-# through the hub the last truths were lost when the recorder stalled (docs/runtime.md)
+# robots; from this many on the coordinator is the run's zenoh router. 30 robots stay a mesh,
+# which keeps the ring peer to peer: the hub is no faster for them (docs/runtime.md)
 HUB_FROM = 31
 _T0 = time.monotonic()
 
@@ -64,7 +64,7 @@ def add_arguments(p) -> None:
     p.add_argument("--hub", action="store_true",
                    help="the coordinator routes every message and the children are its zenoh clients "
                         f"(one link each instead of a full mesh of peers; the default from {HUB_FROM} robots on, "
-                        "and what --secure does; see docs/runtime.md for a known problem)")
+                        "and what --secure does; docs/runtime.md)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
 

@@ -29,6 +29,7 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 CLIENT_CONNECT_TIMEOUT_MS = 60000
 MAX_REJECT_KEYS = 256  # distinct keys counted one by one; the rest are counted together
 REJECT_EVENTS_PER_KEY = 5  # rejected messages reported one by one per key; the rest only counted
+ROUTER_WAIT_BEFORE_DROP_US = 5_000_000  # zenoh's wait_before_close for `block` messages
 TX_QUEUE_BATCHES = 16  # zenoh's tx queue for data, in 64 kB batches per link (zenoh's default: 2)
 # publisher `express` (skip zenoh's batching queue); measured in docs/runtime.md
 EXPRESS = os.environ.get("PLATOON_ZENOH_EXPRESS", "0") == "1"
@@ -197,6 +198,16 @@ class BusOptions:
         # room for bursts (a 30-robot step is ~30 kB of truth and sensors) before a link is
         # "congested": 16 batches instead of 2 for data (docs/runtime.md, "What went missing")
         conf.insert_json5("transport/link/tx/queue/size/data", str(TX_QUEUE_BATCHES))
+        # zenoh puts payloads of 3 kB and more (a truth of 10+ robots) into shared memory
+        # between local processes, and drops them silently when the receiver was descheduled
+        # for ~100 ms before it took them (zenoh issue 2628; docs/runtime.md, "Lost truths")
+        conf.insert_json5("transport/shared_memory/enabled", "false")
+        if mode == "router":
+            # a hub shares one link to the recorder among everyone: a message published with
+            # `drop` (a robot's state) waits there as long as a `block` one (zenoh's default
+            # is 1 ms), so a recorder that stalls holds the run back instead of losing states
+            conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                              str(ROUTER_WAIT_BEFORE_DROP_US))
         if not self.scouting:
             conf.insert_json5("scouting/multicast/enabled", "false")
         if self.listen:

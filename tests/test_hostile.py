@@ -190,3 +190,27 @@ def test_killing_the_coordinator_leaves_no_process_and_a_valid_file(tmp_path):
         summary = reader.get_summary()
         assert summary is not None and summary.statistics.message_count > 100
         assert sum(1 for _ in reader.iter_messages()) == summary.statistics.message_count
+
+
+@pytest.mark.parametrize("robots", [10, 30])
+def test_a_recorder_stalled_behind_the_hub_loses_nothing(tmp_path, robots):
+    """The recorder stopped for 1.5 s mid-run, its messages coming through the hub: the run
+    waits for it. zenoh's shared memory used to lose the truths in flight (from 10 robots on
+    a truth is over its 3 kB threshold: 4 of 4 runs lost 96-151), and with 30 robots the
+    hub's 1 ms wait for `drop` messages lost a step of states and sensors (2 of 5 runs)."""
+    run = Run(tmp_path, "paper-platoon", f"robots.count={robots}", "sim.duration=3", extra=("--hub",))
+    pid = wait_for(lambda: run.child_pid("record"), timeout=60)
+    assert pid and run.wait_started()
+    time.sleep(0.7)
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(1.5)
+    os.kill(pid, signal.SIGCONT)
+    code, result, err = run.wait(timeout=180)
+    assert code == 0 and result["complete"], err
+    assert result["missing"] == {}, (result["missing"], result["missing_truth_steps"])
+    topics = read_mcap(run.mcap)
+    steps = result["steps"]
+    truth = [p for _, _, p in topics[f"{run.namespace}/world/truth"]]
+    assert len(truth) == steps + 1, (len(truth), steps)  # steps 0..steps
+    for rid in range(1, robots + 1):
+        assert len(topics[f"{run.namespace}/robot/{rid}/state"]) >= steps - 1, rid
