@@ -10,7 +10,7 @@ import json
 
 import zenoh
 
-from protocol.bus import StopFlag, check_endpoint, zenoh_log_to_stdout
+from protocol.bus import StopFlag, check_endpoint, data_path_settings, zenoh_log_to_stdout
 
 
 def run(args) -> int:
@@ -25,6 +25,9 @@ def run(args) -> int:
         raise UserError(f"cannot read the zenoh config {config_file}: {str(exc).split(' at /')[0]}") from None
     listen = args.listen or ["tcp/127.0.0.1:7447"]
     conf.insert_json5("mode", '"router"')
+    if not config_file:  # a security set's router.json5 has them already, and a file of yours wins
+        for path, value in data_path_settings(router=True).items():
+            conf.insert_json5(path, json.dumps(value))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     stop = StopFlag()

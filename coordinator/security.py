@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from coordinator.errors import UserError
-from protocol.bus import check_namespace, identity_of
+from protocol.bus import check_namespace, data_path_settings, identity_of
 from protocol.keys import DEFAULT_NAMESPACE
 
 SET_FILE = "set.json"
@@ -211,7 +211,8 @@ def init_set(folder: str | os.PathLike, robots: int, namespace: str = DEFAULT_NA
         _write_private(path / f"{who}.json", json.dumps(cred, indent=2) + "\n")
     _write_private(path / PASSWORDS, "\n".join(lines) + "\n")
     router: dict = {"mode": "router", "scouting": {"multicast": {"enabled": False}}, "transport": {}}
-    for key, value in sset.router_settings(namespace, robots, topology).items():
+    settings = {**data_path_settings(router=True), **sset.router_settings(namespace, robots, topology)}
+    for key, value in settings.items():
         node = router
         *parents, leaf = key.split("/")
         for p in parents:

@@ -195,19 +195,8 @@ class BusOptions:
                 conf.insert_json5(path, json.dumps(value))
             mode = "client"  # a peer would accept unauthenticated links of its own
         conf.insert_json5("mode", json.dumps(mode))
-        # room for bursts (a 30-robot step is ~30 kB of truth and sensors) before a link is
-        # "congested": 16 batches instead of 2 for data (docs/runtime.md, "What went missing")
-        conf.insert_json5("transport/link/tx/queue/size/data", str(TX_QUEUE_BATCHES))
-        # zenoh puts payloads of 3 kB and more (a truth of 10+ robots) into shared memory
-        # between local processes, and drops them silently when the receiver was descheduled
-        # for ~100 ms before it took them (zenoh issue 2628; docs/runtime.md, "Lost truths")
-        conf.insert_json5("transport/shared_memory/enabled", "false")
-        if mode == "router":
-            # a hub shares one link to the recorder among everyone: a message published with
-            # `drop` (a robot's state) waits there as long as a `block` one (zenoh's default
-            # is 1 ms), so a recorder that stalls holds the run back instead of losing states
-            conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
-                              str(ROUTER_WAIT_BEFORE_DROP_US))
+        for path, value in data_path_settings(router=mode == "router").items():
+            conf.insert_json5(path, json.dumps(value))
         if not self.scouting:
             conf.insert_json5("scouting/multicast/enabled", "false")
         if self.listen:
@@ -221,6 +210,27 @@ class BusOptions:
         for path, value in self.extra.items():
             conf.insert_json5(path, json.dumps(value))
         return conf
+
+
+def data_path_settings(router: bool) -> dict[str, object]:
+    """zenoh settings (config path -> value) every process of a run needs to lose nothing;
+    also written into a security set's router.json5 and used by `platoon router`, so a
+    zenohd or a container router of a deployment is as safe as the coordinator's."""
+    out: dict[str, object] = {
+        # room for bursts (a 30-robot step is ~30 kB of truth and sensors) before a link is
+        # "congested": 16 batches instead of 2 for data (docs/runtime.md, "What went missing")
+        "transport/link/tx/queue/size/data": TX_QUEUE_BATCHES,
+        # zenoh puts payloads of 3 kB and more (a truth of 10+ robots) into shared memory
+        # between local processes, and drops them silently when the receiver was descheduled
+        # for ~100 ms before it took them (zenoh issue 2628; docs/runtime.md, "Lost truths")
+        "transport/shared_memory/enabled": False,
+    }
+    if router:
+        # a hub shares one link to the recorder among everyone: a message published with
+        # `drop` (a robot's state) waits there as long as a `block` one (zenoh's default
+        # is 1 ms), so a recorder that stalls holds the run back instead of losing states
+        out["transport/link/tx/queue/congestion_control/drop/wait_before_drop"] = ROUTER_WAIT_BEFORE_DROP_US
+    return out
 
 
 def identity_of(role: str, rid: int | str = 0) -> str:

@@ -175,6 +175,10 @@ def test_secure_init_writes_a_usable_set_and_a_run_uses_it_over_tls(tmp_path):
     assert not (folder / "tls" / "ca-key.pem").exists(), "the CA key must not be kept"
     conf = zenoh.Config.from_file(str(folder / "router.json5"))  # zenoh itself accepts the router config
     assert conf.get_json("access_control/enabled") == "true"
+    # a zenohd given this file loses no more than the coordinator's router (docs/runtime.md)
+    assert conf.get_json("transport/shared_memory/enabled") == "false"
+    assert int(conf.get_json("transport/link/tx/queue/congestion_control/drop/wait_before_drop")) >= 1_000_000
+    assert conf.get_json("transport/link/tls/listen_certificate"), "the TLS settings are kept beside them"
     again = run_platoon("secure", "init", str(folder), "--robots", "5")
     assert again.returncode == 0 and "kept" in again.stdout
     assert json.loads((folder / "set.json").read_text())["robots"] == 2, "an existing set is kept"
