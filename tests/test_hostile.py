@@ -145,15 +145,20 @@ def test_fuzz_on_every_key_changes_nothing(tmp_path):
         assert dirty_peak.get(role, 0) <= 2 * peak, (role, clean_peak, dirty_peak)
 
 
+def stop_child_for(run: Run, role: str, rid: int | None, after: float, seconds: float) -> None:
+    """SIGSTOP one child of `run` `after` s into its stepping, SIGCONT it `seconds` later."""
+    pid = wait_for(lambda: run.child_pid(role, rid), timeout=60)
+    assert pid and run.wait_started()
+    time.sleep(after)
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(seconds)
+    os.kill(pid, signal.SIGCONT)
+
+
 def test_sigstop_of_one_robot_fails_only_it_and_it_rejoins(tmp_path):
     run = Run(tmp_path, "paper-platoon", "sim.duration=40", "sim.lockstep_timeout=1.5",
               "sim.neighbour_timeout=0.7")
-    pid = wait_for(lambda: run.child_pid("robot", 2), timeout=30)
-    assert pid and run.wait_started()
-    time.sleep(0.5)
-    os.kill(pid, signal.SIGSTOP)
-    time.sleep(5.0)
-    os.kill(pid, signal.SIGCONT)
+    stop_child_for(run, "robot", 2, after=0.5, seconds=5.0)
     code, result, err = run.wait(timeout=180)
     assert result["complete"], err
     robots = {r["id"]: r for r in result["robots"]}
@@ -199,12 +204,7 @@ def test_a_recorder_stalled_behind_the_hub_loses_nothing(tmp_path, robots):
     a truth is over its 3 kB threshold: 4 of 4 runs lost 96-151), and with 30 robots the
     hub's 1 ms wait for `drop` messages lost a step of states and sensors (2 of 5 runs)."""
     run = Run(tmp_path, "paper-platoon", f"robots.count={robots}", "sim.duration=3", extra=("--hub",))
-    pid = wait_for(lambda: run.child_pid("record"), timeout=60)
-    assert pid and run.wait_started()
-    time.sleep(0.7)
-    os.kill(pid, signal.SIGSTOP)
-    time.sleep(1.5)
-    os.kill(pid, signal.SIGCONT)
+    stop_child_for(run, "record", None, after=0.7, seconds=1.5)
     code, result, err = run.wait(timeout=180)
     assert code == 0 and result["complete"], err
     assert result["missing"] == {}, (result["missing"], result["missing_truth_steps"])
