@@ -6,11 +6,9 @@ e.g. a security set's router.json5 with the passwords and the access-control lis
 """
 from __future__ import annotations
 
-import json
-
 import zenoh
 
-from protocol.bus import StopFlag, check_endpoint, data_path_settings, zenoh_log_to_stdout
+from protocol.bus import BusOptions, StopFlag, check_endpoint, zenoh_log_to_stdout
 
 
 def run(args) -> int:
@@ -19,17 +17,11 @@ def run(args) -> int:
     from coordinator.errors import UserError
 
     config_file = getattr(args, "zenoh_config", None)
-    try:
-        conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    listen = args.listen or ["tcp/127.0.0.1:7447"]
+    try:  # the coordinator's own router config: the file, then mode, listen and the data-path settings
+        conf = BusOptions(listen=listen, config_file=config_file, mode="router").zenoh_config()
     except zenoh.ZError as exc:
         raise UserError(f"cannot read the zenoh config {config_file}: {str(exc).split(' at /')[0]}") from None
-    listen = args.listen or ["tcp/127.0.0.1:7447"]
-    conf.insert_json5("mode", '"router"')
-    if not config_file:  # a security set's router.json5 has them already, and a file of yours wins
-        for path, value in data_path_settings(router=True).items():
-            conf.insert_json5(path, json.dumps(value))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("listen/endpoints", json.dumps(listen))
     stop = StopFlag()
     zenoh_log_to_stdout()
     try:
