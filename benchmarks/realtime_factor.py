@@ -40,7 +40,7 @@ def free_port() -> int:
 def run_once(robots: int, recorded: bool, duration: float, scenario: str, extra: list[str]) -> dict:
     port = free_port()
     with tempfile.TemporaryDirectory() as tmp:
-        args = [sys.executable, "-m", "coordinator.cli", "run", scenario, "--quiet", "--json",
+        args = [sys.executable, "-m", "platoon_sim.coordinator.cli", "run", scenario, "--quiet", "--json",
                 "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", f"{tmp}/logs",
                 "--set", f"robots.count={robots}", "--set", f"sim.duration={duration}",
                 "--namespace", f"bench{port}", *extra]

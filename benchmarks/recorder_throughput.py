@@ -23,12 +23,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from protocol.keys import Keys  # noqa: E402
-from protocol.limits import RunLimits  # noqa: E402
-from protocol.scenario import from_json  # noqa: E402
-from recorder import reader  # noqa: E402
-from recorder.mcap_writer import RecordingWriter  # noqa: E402
-from recorder.process import Recorder  # noqa: E402
+from platoon_sim.protocol.wire.keys import Keys  # noqa: E402
+from platoon_sim.protocol.wire.limits import RunLimits  # noqa: E402
+from platoon_sim.protocol.scenario.spec import from_json  # noqa: E402
+from platoon_sim.recorder.read import reader  # noqa: E402
+from platoon_sim.recorder.record.writer import RecordingWriter  # noqa: E402
+from platoon_sim.recorder.record.process import Recorder  # noqa: E402
 
 
 def load(path: Path) -> tuple[list[tuple[str, bytes, int]], str, RunLimits | None]:

@@ -27,8 +27,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from protocol.scenario import from_dict  # noqa: E402
-from world.dynamics import WorldCore  # noqa: E402
+from platoon_sim.protocol.scenario.spec import from_dict  # noqa: E402
+from platoon_sim.world.dynamics import WorldCore  # noqa: E402
 
 
 def measure(n: int, torque: float, min_seconds: float, seed: int = 0) -> dict:

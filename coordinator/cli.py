@@ -8,8 +8,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from protocol.argtypes import bounded
-from protocol.bus import BusOptionError, add_bus_args
+from platoon_sim.protocol.runtime.argtypes import bounded
+from platoon_sim.protocol.runtime.bus import BusOptionError, add_bus_args
 
 EPILOG = """\
 examples:
@@ -23,7 +23,7 @@ examples:
 """
 
 
-from coordinator.errors import UserError  # noqa: E402  (re-exported: `from coordinator.cli import UserError`)
+from platoon_sim.coordinator.errors import UserError  # noqa: E402  (re-exported: `from coordinator.cli import UserError`)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -51,9 +51,9 @@ def _role_parser(role: str) -> argparse.ArgumentParser:
     parser = _Parser(prog=f"platoon {role}")
     if role == "robot":
         parser.add_argument("--id", type=ROBOT_ID, required=True, help="robot id, 1 (leader) to N")
-        parser.set_defaults(func=lambda a: __import__("robot_agent.process", fromlist=["run"]).run(a))
+        parser.set_defaults(func=lambda a: __import__("platoon_sim.robot_agent.process", fromlist=["run"]).run(a))
     else:
-        parser.set_defaults(func=lambda a: __import__("world.process", fromlist=["run"]).run(a))
+        parser.set_defaults(func=lambda a: __import__("platoon_sim.world.process", fromlist=["run"]).run(a))
     add_bus_args(parser)
     parser.set_defaults(command=role)
     return parser
@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    from coordinator import run as run_mod
+    from platoon_sim.coordinator import run as run_mod
     p = sub.add_parser("run", help="run a scenario: world, recorder and one process per robot",
                        description=run_mod.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scenario", help="a bundled scenario name (see `platoon scenarios`) or a TOML file")
@@ -82,35 +82,35 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a value list to sweep (repeatable: the grid is the product)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--json", action="store_true", help="one JSON object per run instead of a table")
-    p.set_defaults(func=lambda a: __import__("coordinator.sweep", fromlist=["run"]).run(a))
+    p.set_defaults(func=lambda a: __import__("platoon_sim.coordinator.sweep", fromlist=["run"]).run(a))
 
     p = sub.add_parser("world", help="the world process (true dynamics and camera); started by `run`")
     add_bus_args(p)
-    p.set_defaults(func=lambda a: __import__("world.process", fromlist=["run"]).run(a))
+    p.set_defaults(func=lambda a: __import__("platoon_sim.world.process", fromlist=["run"]).run(a))
 
     p = sub.add_parser("robot", help="one robot's process (encoders, odometry, controller, limiter)")
     p.add_argument("--id", type=ROBOT_ID, required=True, help="robot id, 1 (leader) to N")
     add_bus_args(p)
-    p.set_defaults(func=lambda a: __import__("robot_agent.process", fromlist=["run"]).run(a))
+    p.set_defaults(func=lambda a: __import__("platoon_sim.robot_agent.process", fromlist=["run"]).run(a))
 
-    from recorder import process as rec_mod
+    from platoon_sim.recorder.record import process as rec_mod
     p = sub.add_parser("record", help="record everything on the bus to an MCAP file")
     rec_mod.add_arguments(p)
     add_bus_args(p)
     p.set_defaults(func=rec_mod.run)
 
-    from recorder import replay as replay_mod
+    from platoon_sim.recorder.replay import command as replay_mod
     p = sub.add_parser("replay", help="republish a recording on zenoh with its original timing")
     add_bus_args(p)  # first: replay's add_arguments then makes --namespace default to the file's
     replay_mod.add_arguments(p)
     p.set_defaults(func=replay_mod.run)
 
-    from recorder import info as info_mod
+    from platoon_sim.recorder.read import info as info_mod
     p = sub.add_parser("info", help="duration, channels, counts and scenario of a recording")
     info_mod.add_arguments(p)
     p.set_defaults(func=info_mod.run)
 
-    from recorder import ros2_export  # rosbags is imported only when the command runs
+    from platoon_sim.recorder.formats import ros2 as ros2_export  # rosbags is imported only when the command runs
     p = sub.add_parser("export", help="a recording for other tools: --ros2 DIR writes a ROS 2 bag")
     ros2_export.add_arguments(p)
     p.set_defaults(func=ros2_export.run)
@@ -119,27 +119,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="an MCAP recording")
     p.add_argument("--out", default=None, help="folder for the PNG plots (default: next to the file)")
     p.add_argument("--no-plots", action="store_true", help="tables only")
-    p.set_defaults(func=lambda a: __import__("recorder.report", fromlist=["run"]).run(a))
+    p.set_defaults(func=lambda a: __import__("platoon_sim.analysis.report", fromlist=["run"]).run(a))
 
     p = sub.add_parser("compare", help="two recordings side by side (e.g. limited against unlimited)")
     p.add_argument("a")
     p.add_argument("b")
-    p.set_defaults(func=lambda a: __import__("recorder.report", fromlist=["run_compare"]).run_compare(a))
+    p.set_defaults(func=lambda a: __import__("platoon_sim.analysis.report", fromlist=["run_compare"]).run_compare(a))
 
     p = sub.add_parser("params", help="robot parameters and what follows from them (tau_max, ...)")
     p.add_argument("scenario", nargs="?", default=None, help="take the parameters from this scenario")
     _set_args(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
-    p.set_defaults(func=lambda a: __import__("coordinator.params_cmd", fromlist=["run"]).run(a))
+    p.set_defaults(func=lambda a: __import__("platoon_sim.coordinator.params", fromlist=["run"]).run(a))
 
     p = sub.add_parser("router", help="a zenoh router for machines without zenohd (stand-in for docker's)")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
     p.add_argument("--zenoh-config", default=None, metavar="FILE",
                    help="a zenoh JSON5 config, e.g. a security set's router.json5 (passwords and ACL)")
-    p.set_defaults(func=lambda a: __import__("coordinator.router", fromlist=["run"]).run(a))
+    p.set_defaults(func=lambda a: __import__("platoon_sim.coordinator.router", fromlist=["run"]).run(a))
 
-    from coordinator import security as security_mod
+    from platoon_sim.coordinator import security as security_mod
     p = sub.add_parser("secure", help="credentials and access control for runs across hosts (docs/runtime.md)")
     security_mod.add_arguments(p)
     p.set_defaults(func=security_mod.run)
@@ -150,15 +150,15 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the JSON Schema of its message.")
     p.add_argument("key", nargs="?", default=None)
     p.add_argument("--write-doc", action="store_true", help="regenerate docs/contract.md from the code")
-    p.set_defaults(func=lambda a: __import__("coordinator.schema_cmd", fromlist=["run"]).run(a))
+    p.set_defaults(func=lambda a: __import__("platoon_sim.coordinator.schema", fromlist=["run"]).run(a))
 
     p = sub.add_parser("scenarios", help="list the bundled scenarios")
-    p.set_defaults(func=lambda a: __import__("coordinator.scenarios", fromlist=["list_cmd"]).list_cmd(a))
+    p.set_defaults(func=lambda a: __import__("platoon_sim.coordinator.scenarios", fromlist=["list_cmd"]).list_cmd(a))
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    from protocol.scenario import ScenarioError
+    from platoon_sim.protocol.scenario.spec import ScenarioError
 
     argv = sys.argv[1:] if argv is None else argv
     fast = argv and argv[0] in PROCESS_ROLES and not any(a in ("-h", "--help") for a in argv)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from coordinator.launcher import terminate
+from platoon_sim.coordinator.launcher import terminate
 
 #: placeholders of an external robot's command line, filled per robot
 PLACEHOLDERS = ("{connect}", "{id}", "{namespace}")
@@ -79,7 +79,7 @@ def run_command(scenario: str, endpoint: str, namespace: str, recording: Path, l
                 sets=None, seed: int | None = None, external: Sequence[int] = (),
                 extra: Sequence[str] = ()) -> list[str]:
     """The `platoon run` command line of a test run (quiet, results as JSON on stdout)."""
-    args = [sys.executable, "-m", "coordinator.cli", "run", scenario, "--listen", endpoint,
+    args = [sys.executable, "-m", "platoon_sim.coordinator.cli", "run", scenario, "--listen", endpoint,
             "--namespace", namespace, "--record", str(recording), "--log-dir", str(log_dir),
             "--quiet", "--json", *set_args(sets)]
     if seed is not None:
@@ -235,7 +235,7 @@ class Handle:
         and `ready` (declared just after it started the clock)."""
         import zenoh
 
-        from protocol.bus import BusOptions
+        from platoon_sim.protocol.runtime.bus import BusOptions
 
         session = zenoh.open(BusOptions(connect=[self.endpoint]).zenoh_config())
 

@@ -16,15 +16,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol.faults import FaultSchedule
-from protocol.messages import CameraPoses, Sensors
-from protocol.scenario import Scenario
-from recorder.summary import RunSummary
-from robot_agent.core import RobotCore
-from world.camera import Camera
-from world.dynamics import WorldCore
-from world.motor import failed_robot_torques
-from world.truth import camera_message, truth_message
+from platoon_sim.protocol.scenario.faults import FaultSchedule
+from platoon_sim.protocol.wire.messages import CameraPoses, Sensors
+from platoon_sim.protocol.scenario.spec import Scenario
+from platoon_sim.analysis.summary import RunSummary
+from platoon_sim.robot_agent.core import RobotCore
+from platoon_sim.world.camera import Camera
+from platoon_sim.world.dynamics import WorldCore
+from platoon_sim.world.motor import failed_robot_torques
+from platoon_sim.world.truth import camera_message, truth_message
 
 
 @dataclass

@@ -29,7 +29,7 @@ class Child:
 
 
 #: the packages the children import (what `byte_compile` keeps compiled)
-PACKAGES = ("protocol", "robot_agent", "world", "recorder", "coordinator")
+PACKAGES = ("protocol", "robot_agent", "world", "recorder", "analysis", "coordinator")
 
 
 def byte_compile(root: Path = Path(__file__).resolve().parent.parent) -> None:
@@ -59,7 +59,7 @@ class Launcher:
         byte_compile()
 
     def start(self, role: str, rid: int = 0, extra: list[str] = ()) -> Child:
-        args = [sys.executable, "-m", "coordinator.cli", role, *extra, *self.bus_args]
+        args = [sys.executable, "-m", "platoon_sim.coordinator.cli", role, *extra, *self.bus_args]
         if role == "robot":
             args += ["--id", str(rid)]
         name = f"{role}-{rid}" if role == "robot" else role

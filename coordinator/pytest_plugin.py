@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import pytest
 
-from coordinator.harness import Harness
+from platoon_sim.coordinator.harness import Harness
 
 
 @pytest.fixture

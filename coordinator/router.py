@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import zenoh
 
-from protocol.bus import BusOptions, StopFlag, check_endpoint, zenoh_log_to_stdout
+from platoon_sim.protocol.runtime.bus import BusOptions, StopFlag, check_endpoint, zenoh_log_to_stdout
 
 
 def run(args) -> int:
     for endpoint in args.listen or []:
         check_endpoint(endpoint, "--listen")
-    from coordinator.errors import UserError
+    from platoon_sim.coordinator.errors import UserError
 
     config_file = getattr(args, "zenoh_config", None)
     listen = args.listen or ["tcp/127.0.0.1:7447"]

@@ -18,13 +18,14 @@ from pathlib import Path
 
 import zenoh
 
-from protocol.argtypes import folder, out_file
-from protocol import codec, scenario as scenario_mod
-from protocol.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
-from protocol.faults import FaultSchedule
-from protocol.limits import RunLimits
-from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
-from recorder.summary import RunSummary, results_table, table_title
+from platoon_sim.protocol.runtime.argtypes import folder, out_file
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.scenario import spec as scenario_mod
+from platoon_sim.protocol.runtime.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
+from platoon_sim.protocol.scenario.faults import FaultSchedule
+from platoon_sim.protocol.wire.limits import RunLimits
+from platoon_sim.protocol.wire.messages import WORLD_EVENT_KINDS, CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
+from platoon_sim.analysis.summary import RunSummary, results_table, table_title
 
 MAX_PRINTED_REJECTS = 5
 # the end of a run is the world's summary, its last message: the stop goes out after it (the
@@ -38,7 +39,7 @@ _T0 = time.monotonic()
 
 def _foxglove_address(text: str) -> str:
     """`--foxglove [HOST:]PORT`, checked here and passed on as written to the recorder."""
-    from recorder.live_view import parse_address
+    from platoon_sim.recorder.formats.live_view import parse_address
     parse_address(text)
     return text
 
@@ -253,8 +254,8 @@ def _secure(opts: BusOptions, sc, attach: bool):
     """Apply `--secure [DIR]`: the coordinator becomes the router that checks every password
     and applies the ACL (or, attached to someone else's router, a client with its own
     credential). Returns the set, and whether it is a fresh one to remove at the end."""
-    from coordinator import security
-    from coordinator.errors import UserError
+    from platoon_sim.coordinator import security
+    from platoon_sim.coordinator.errors import UserError
 
     fresh = not opts.secure
     if fresh and attach:
@@ -336,10 +337,10 @@ def _progress(console, quiet: bool):
 def run(args) -> int:
     from rich.console import Console
 
-    from coordinator import external as external_mod
-    from coordinator.errors import UserError
-    from coordinator.launcher import Launcher
-    from coordinator.scenarios import load_scenario
+    from platoon_sim.coordinator import external as external_mod
+    from platoon_sim.coordinator.errors import UserError
+    from platoon_sim.coordinator.launcher import Launcher
+    from platoon_sim.coordinator.scenarios import load_scenario
 
     console = Console(stderr=True, width=None if sys.stderr.isatty() else 140)
     overrides = list(args.overrides)
@@ -395,7 +396,7 @@ def run(args) -> int:
             console.print(f"{'recording ' + str(record_path.resolve()) + ', ' if record else ''}"
                           f"logs {launcher.log_dir.resolve()}/", highlight=False)
             if args.foxglove:
-                from recorder.live_view import parse_address
+                from platoon_sim.recorder.formats.live_view import parse_address
                 host, port = parse_address(args.foxglove)
                 console.print(f"live view for Foxglove: ws://{host}:{port} (open it in Foxglove, "
                               "docs/recording.md)", highlight=False)
@@ -466,8 +467,8 @@ def run(args) -> int:
 
 def _summary_from_file(coord, record_path: Path, console):
     """The results of the run as recorded (same code as `platoon report`)."""
-    from recorder.reader import RecordingError
-    from recorder.report import load_run
+    from platoon_sim.recorder.read.reader import RecordingError
+    from platoon_sim.analysis.report import load_run
 
     try:
         summary = load_run(record_path).summary
@@ -483,8 +484,8 @@ def _summary_from_file(coord, record_path: Path, console):
 
 def _completeness(record_path: Path) -> dict | None:
     """What the recorder found missing (metadata `completeness`), or None without it."""
-    from recorder.completeness import from_metadata
-    from recorder.reader import RecordingError, read_metadata
+    from platoon_sim.recorder.record.completeness import from_metadata
+    from platoon_sim.recorder.read.reader import RecordingError, read_metadata
 
     try:
         return from_metadata(read_metadata(record_path))
@@ -493,7 +494,7 @@ def _completeness(record_path: Path) -> dict | None:
 
 
 def _finish(args, sc, coord, launcher, record, record_path, interrupted, console) -> int:
-    from protocol.keys import CONTRACT_VERSION
+    from platoon_sim.protocol.wire.keys import CONTRACT_VERSION
 
     summary = coord.summary
     completeness = None
@@ -535,7 +536,7 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
                       f"deadline ({100.0 * deadline_misses / max(1, ws.step * sc.robots.count):.1f} %; "
                       f"worst robot {worst + 1}: {ws.deadline_misses_by_robot[worst]})")
         if missing:
-            from recorder.completeness import missing_text
+            from platoon_sim.recorder.record.completeness import missing_text
             out.print("[yellow]recording is missing messages[/]: " + missing_text(completeness), highlight=False)
         if record:
             out.print("recording: made by the attached recorder" if args.attach else f"recording: {record_path.resolve()}",

@@ -5,13 +5,13 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
-from protocol.scenario import Scenario, ScenarioError, load
+from platoon_sim.protocol.scenario.spec import Scenario, ScenarioError, load
 
 
 def bundled() -> dict[str, Path]:
     """name -> file of every scenario in the `scenarios` package (package data, so this
     works from any directory after a plain `pip install`, not only in a checkout)."""
-    files = [f for f in resources.files("scenarios").iterdir() if f.name.endswith(".toml")]
+    files = [f for f in resources.files("platoon_sim.scenarios").iterdir() if f.name.endswith(".toml")]
     return {f.name.removesuffix(".toml"): Path(str(f)) for f in sorted(files, key=lambda f: f.name)}
 
 

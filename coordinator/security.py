@@ -21,9 +21,9 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from coordinator.errors import UserError
-from protocol.bus import check_namespace, data_path_settings, identity_of
-from protocol.keys import DEFAULT_NAMESPACE
+from platoon_sim.coordinator.errors import UserError
+from platoon_sim.protocol.runtime.bus import check_namespace, data_path_settings, identity_of
+from platoon_sim.protocol.wire.keys import DEFAULT_NAMESPACE
 
 SET_FILE = "set.json"
 PASSWORDS = "passwords.txt"
@@ -33,7 +33,7 @@ SERVICES = ("coordinator", "world", "recorder", "observer")
 
 
 def _neighbour(topology: str, count: int, rid: int) -> int | None:
-    from robot_agent.reference import neighbour_of
+    from platoon_sim.robot_agent.reference import neighbour_of
     return neighbour_of(topology, count, rid)
 
 

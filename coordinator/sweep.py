@@ -11,9 +11,9 @@ import itertools
 import json
 import math
 
-from coordinator.inprocess import run_inprocess
-from coordinator.scenarios import load_scenario
-from protocol.scenario import ScenarioError
+from platoon_sim.coordinator.inprocess import run_inprocess
+from platoon_sim.coordinator.scenarios import load_scenario
+from platoon_sim.protocol.scenario.spec import ScenarioError
 
 
 def _grid(vary: list[str]) -> list[list[str]]:
@@ -31,7 +31,7 @@ def run(args) -> int:
     from rich.progress import track
     from rich.table import Table
 
-    from recorder.report import string_stability
+    from platoon_sim.analysis.report import string_stability
 
     grid = _grid(args.vary)
     scenarios = [load_scenario(args.scenario, list(args.overrides) + combo, args.seed) for combo in grid]

@@ -30,7 +30,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
             mcap = Path(tmp) / f"{name}.mcap"
-            out = subprocess.run([sys.executable, "-m", "coordinator.cli", "run", name, "--record", str(mcap),
+            out = subprocess.run([sys.executable, "-m", "platoon_sim.coordinator.cli", "run", name, "--record", str(mcap),
                                   "--quiet", "--json", "--listen", "tcp/127.0.0.1:17555", "--log-dir",
                                   f"{tmp}/logs"], cwd=ROOT, capture_output=True, text=True)
             line = [x for x in out.stdout.splitlines() if x.startswith("{")]
@@ -45,7 +45,7 @@ def main() -> None:
                 for r in result["robots"]]}), flush=True)
             if name in PLOTS:
                 rep = Path(tmp) / f"{name}-report"
-                subprocess.run([sys.executable, "-m", "coordinator.cli", "report", str(mcap), "--out", str(rep)],
+                subprocess.run([sys.executable, "-m", "platoon_sim.coordinator.cli", "report", str(mcap), "--out", str(rep)],
                                cwd=ROOT, capture_output=True)
                 dest = ROOT / "docs" / "results" / name
                 dest.mkdir(parents=True, exist_ok=True)

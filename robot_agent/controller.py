@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from robot_agent.odometry import wrap_angle
+from platoon_sim.robot_agent.odometry import wrap_angle
 
 DERIVATIVE_TAU = 0.02  # s, low-pass on the finite-difference derivatives of v_d, w_d
 

@@ -23,12 +23,12 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from protocol.messages import Pose
-from protocol.scenario import Scenario
-from robot_agent.controller import InnerLoop, OuterLoop, split_torques
-from robot_agent.limiter import Motion
-from robot_agent.odometry import OdometryState
-from robot_agent.reference import Reference
+from platoon_sim.protocol.wire.messages import Pose
+from platoon_sim.protocol.scenario.spec import Scenario
+from platoon_sim.robot_agent.controller import InnerLoop, OuterLoop, split_torques
+from platoon_sim.robot_agent.limiter import Motion
+from platoon_sim.robot_agent.odometry import OdometryState
+from platoon_sim.robot_agent.reference import Reference
 
 Governor = Callable[[float, float], float]  # (v, omega) -> factor g <= 1 for both (friction circle)
 

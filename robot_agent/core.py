@@ -14,17 +14,17 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
-from protocol.messages import CameraPoses, Cmd, FrictionObservation, Pose, Sensors, State, Status
-from protocol.faults import FaultSchedule
-from protocol.scenario import Scenario
-from robot_agent.controller import tracking_error
-from robot_agent.controllers import ControlInput, make_controller
-from robot_agent.encoder import Encoder
-from robot_agent.estimator import FrictionEstimator
-from robot_agent.friction_map import FrictionMap, MapInbox
-from robot_agent.limiter import TorqueLimiter, clip
-from robot_agent.odometry import Odometry, wrap_angle
-from robot_agent.reference import Reference, ReferenceGenerator
+from platoon_sim.protocol.wire.messages import CameraPoses, Cmd, FrictionObservation, Pose, Sensors, State, Status
+from platoon_sim.protocol.scenario.faults import FaultSchedule
+from platoon_sim.protocol.scenario.spec import Scenario
+from platoon_sim.robot_agent.controller import tracking_error
+from platoon_sim.robot_agent.controllers import ControlInput, make_controller
+from platoon_sim.robot_agent.encoder import Encoder
+from platoon_sim.robot_agent.estimator import FrictionEstimator
+from platoon_sim.robot_agent.friction_map import FrictionMap, MapInbox
+from platoon_sim.robot_agent.limiter import TorqueLimiter, clip
+from platoon_sim.robot_agent.odometry import Odometry, wrap_angle
+from platoon_sim.robot_agent.reference import Reference, ReferenceGenerator
 
 
 SLOWED_BY = 0.005  # a speed lowered by less than this is not worth a notice

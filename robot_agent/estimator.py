@@ -57,8 +57,8 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from protocol.messages import CameraPoses
-from protocol.scenario import Scenario
+from platoon_sim.protocol.wire.messages import CameraPoses
+from platoon_sim.protocol.scenario.spec import Scenario
 
 V_MIN = 0.03  # m/s; below this (wheel surface and ground) nothing is learned
 KAPPA = 0.4  # samples below KAPPA * mu_hat need a long slide to count

@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import math
 
-from protocol.messages import FrictionObservation as Observation
-from robot_agent.estimator import MARGIN_REL, PRIOR_REL
+from platoon_sim.protocol.wire.messages import FrictionObservation as Observation
+from platoon_sim.robot_agent.estimator import MARGIN_REL, PRIOR_REL
 
 STEP_AHEAD = 0.05  # m between the points looked up ahead of the axle
 

@@ -26,8 +26,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from protocol.params import RobotParams
-from protocol.scenario import Limiter as LimiterConfig
+from platoon_sim.protocol.scenario.params import RobotParams
+from platoon_sim.protocol.scenario.spec import Limiter as LimiterConfig
 
 
 @dataclass(frozen=True)

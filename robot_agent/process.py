@@ -15,14 +15,14 @@ from __future__ import annotations
 import threading
 import time
 
-from protocol import codec
-from protocol.bus import Node, StopFlag
-from protocol.faults import FaultSchedule
-from protocol.limits import RunLimits
-from protocol.messages import CameraFix, CameraPoses, CameraRobot, Control, FrictionObservation, Sensors, State
-from protocol.scenario import Scenario
-from protocol.shell import run_process
-from robot_agent.core import RobotCore
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.runtime.bus import Node, StopFlag
+from platoon_sim.protocol.scenario.faults import FaultSchedule
+from platoon_sim.protocol.wire.limits import RunLimits
+from platoon_sim.protocol.wire.messages import CameraFix, CameraPoses, CameraRobot, Control, FrictionObservation, Sensors, State
+from platoon_sim.protocol.scenario.spec import Scenario
+from platoon_sim.protocol.runtime.shell import run_process
+from platoon_sim.robot_agent.core import RobotCore
 
 NEIGHBOUR_POLL = 0.0002  # s between looks for a neighbour's state that sensors wait for
 REHEARSAL_STEPS = 30  # throwaway steps before the run (RobotProcess.rehearse)

@@ -38,10 +38,10 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from protocol.messages import Pose
-from protocol.scenario import Scenario
-from robot_agent.odometry import arc_step
-from robot_agent.path import KAPPA_MIN_SPEED, Polyline, curvature
+from platoon_sim.protocol.wire.messages import Pose
+from platoon_sim.protocol.scenario.spec import Scenario
+from platoon_sim.robot_agent.odometry import arc_step
+from platoon_sim.robot_agent.path import KAPPA_MIN_SPEED, Polyline, curvature
 
 MAX_SUBSTEP = 0.002  # s, substep of the exact-arc integration of the reference
 

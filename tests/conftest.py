@@ -8,16 +8,16 @@ from pathlib import Path
 
 import pytest
 
-from coordinator.harness import free_port, wait_for, wait_liveliness  # noqa: F401 (shared with the plugin)
+from platoon_sim.coordinator.harness import free_port, wait_for, wait_liveliness  # noqa: F401 (shared with the plugin)
 
 ROOT = Path(__file__).resolve().parent.parent
 # The `platoon_run` fixture. The `pytest11` entry point already loads it where the package is
 # installed; naming it here too keeps it available without the install (pytest loads it once).
-pytest_plugins = ["coordinator.pytest_plugin"]
+pytest_plugins = ["platoon_sim.coordinator.pytest_plugin"]
 
 
 def platoon_cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "coordinator.cli", *args]
+    return [sys.executable, "-m", "platoon_sim.coordinator.cli", *args]
 
 
 def run_platoon(*args: str, timeout: float = 120, cwd: Path | None = None, env: dict | None = None):

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
-from coordinator.harness import processes_with, run_command
-from protocol.keys import Keys
+from platoon_sim.coordinator.harness import processes_with, run_command
+from platoon_sim.protocol.wire.keys import Keys
 from tests.conftest import ROOT, free_port, wait_for, wait_liveliness  # noqa: F401 (re-exported)
 
 
@@ -43,7 +43,7 @@ class Run:
         """Wait until the coordinator has started the clock (it declares its ready token just after)."""
         import zenoh
 
-        from protocol.bus import BusOptions
+        from platoon_sim.protocol.runtime.bus import BusOptions
 
         session = zenoh.open(BusOptions(connect=[self.endpoint]).zenoh_config())
         try:

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import pytest
 
-from protocol import codec
-from protocol.bus import ONE_THREAD_RUNTIME, BusOptions, Node
-from protocol.limits import RunLimits
-from protocol.messages import State
-from protocol.scenario import from_dict
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.runtime.bus import ONE_THREAD_RUNTIME, BusOptions, Node
+from platoon_sim.protocol.wire.limits import RunLimits
+from platoon_sim.protocol.wire.messages import State
+from platoon_sim.protocol.scenario.spec import from_dict
 from tests.conftest import ROOT, free_port, wait_for
 from tests.runtime_helpers import Run
 
@@ -63,7 +63,7 @@ def test_queued_subscriber_hands_over_valid_messages_in_order_and_counts_bad_one
 
 
 def _runtime_in_child(env: dict) -> str:
-    code = ("import os; from protocol.bus import use_one_zenoh_thread; use_one_zenoh_thread(); "
+    code = ("import os; from platoon_sim.protocol.runtime.bus import use_one_zenoh_thread; use_one_zenoh_thread(); "
             "print(os.environ['ZENOH_RUNTIME'])")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=30)
     return out.stdout.strip()

@@ -23,9 +23,9 @@ import jsonschema
 import pytest
 import yaml
 
-from coordinator.cli import build_parser
-from protocol.bus import DEFAULT_ENDPOINT
-from coordinator.launcher import terminate
+from platoon_sim.coordinator.cli import build_parser
+from platoon_sim.protocol.runtime.bus import DEFAULT_ENDPOINT
+from platoon_sim.coordinator.launcher import terminate
 from tests.conftest import ROOT, free_port
 from tests.runtime_helpers import read_mcap, wait_for
 
@@ -174,7 +174,7 @@ def test_compose_topology_runs_against_a_router(tmp_path):
         logs[name] = open(tmp_path / f"{name}.log", "w")
         full_env = dict(os.environ, PYTHONUNBUFFERED="1")
         full_env.update({k: here(v) for k, v in env.items()})
-        procs[name] = subprocess.Popen([sys.executable, "-m", "coordinator.cli", *map(here, cmd[1:])],
+        procs[name] = subprocess.Popen([sys.executable, "-m", "platoon_sim.coordinator.cli", *map(here, cmd[1:])],
                                        cwd=tmp_path, env=full_env, stdout=logs[name], stderr=subprocess.STDOUT)
 
     try:
@@ -210,7 +210,7 @@ def test_a_client_started_before_its_router_waits_for_it(tmp_path):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     env = dict(os.environ, PYTHONUNBUFFERED="1", PLATOON_ZENOH_MODE="client", PLATOON_ZENOH_CONNECT=endpoint)
-    rec = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "record", "--out", str(tmp_path / "r.mcap"),
+    rec = subprocess.Popen([sys.executable, "-m", "platoon_sim.coordinator.cli", "record", "--out", str(tmp_path / "r.mcap"),
                             "--no-config"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                            text=True)
     router = None
@@ -218,7 +218,7 @@ def test_a_client_started_before_its_router_waits_for_it(tmp_path):
         import time
         time.sleep(2.0)
         assert rec.poll() is None, f"the recorder gave up before the router was up: {rec.stdout.read()}"
-        router = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "router", "--listen", endpoint],
+        router = subprocess.Popen([sys.executable, "-m", "platoon_sim.coordinator.cli", "router", "--listen", endpoint],
                                   cwd=ROOT, stdout=subprocess.DEVNULL)
         assert wait_for(lambda: (tmp_path / "r.mcap").exists(), timeout=30)
     finally:

@@ -11,12 +11,12 @@ import msgspec
 import pytest
 import zenoh
 
-from protocol.bus import BusOptions
-from protocol.contract import DOC, generated, render
-from protocol.keys import CHANNELS, CONTRACT_VERSION, Keys, channel_for
-from protocol.messages import Pose, State, Status
-from recorder.reader import iter_messages, read_metadata
-from recorder.report import load_run
+from platoon_sim.protocol.runtime.bus import BusOptions
+from platoon_sim.protocol.wire.contract import DOC, generated, render
+from platoon_sim.protocol.wire.keys import CHANNELS, CONTRACT_VERSION, Keys, channel_for
+from platoon_sim.protocol.wire.messages import Pose, State, Status
+from platoon_sim.recorder.read.reader import iter_messages, read_metadata
+from platoon_sim.analysis.report import load_run
 from tests.conftest import ROOT, free_port, platoon_cmd, run_platoon
 
 V1_FILE = ROOT / "tests" / "data" / "v1-paper-platoon-1s.mcap"
@@ -45,7 +45,7 @@ def test_state_carries_exactly_the_v1_pose_status_and_cmd():
     payload = next(p for t, _, _, p in iter_messages(V1_FILE, "platoon/robot/2/status"))
     status = msgspec.json.decode(payload, type=Status)
     pose = Pose(step=status.step, t=status.t, x=1.0, y=2.0, phi=0.1, v=0.2, omega=0.0)
-    from protocol.messages import Cmd
+    from platoon_sim.protocol.wire.messages import Cmd
     state = State.from_parts(Cmd(step=status.step, t=status.t, tau_r=0.05, tau_l=0.04), pose, status, 7)
     assert state.status() == status and state.pose() == pose and state.cmd().tau_l == 0.04
 

@@ -7,16 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from coordinator.cli import main
-from coordinator.inprocess import run_inprocess
-from coordinator.scenarios import load_scenario
-from protocol.messages import Pose
-from protocol.scenario import from_dict
-from robot_agent.controllers import (CONTROLLERS, ControlInput, Controller, OpenLoop, PloegCacc, TrackController,
+from platoon_sim.coordinator.cli import main
+from platoon_sim.coordinator.inprocess import run_inprocess
+from platoon_sim.coordinator.scenarios import load_scenario
+from platoon_sim.protocol.wire.messages import Pose
+from platoon_sim.protocol.scenario.spec import from_dict
+from platoon_sim.robot_agent.controllers import (CONTROLLERS, ControlInput, Controller, OpenLoop, PloegCacc, TrackController,
                                      make_controller)
-from robot_agent.core import RobotCore
-from robot_agent.odometry import OdometryState
-from robot_agent.reference import Reference
+from platoon_sim.robot_agent.core import RobotCore
+from platoon_sim.robot_agent.odometry import OdometryState
+from platoon_sim.robot_agent.reference import Reference
 from tests.runtime_helpers import Recorded, Run
 
 
@@ -34,7 +34,7 @@ def test_control_mode_picks_the_controller():
 
 
 def test_unknown_controller_section_key_is_an_error_naming_it():
-    from protocol.scenario import ScenarioError, apply_overrides
+    from platoon_sim.protocol.scenario.spec import ScenarioError, apply_overrides
 
     with pytest.raises(ScenarioError, match=r"control\.cacc\.gain.*valid keys in \[control\.cacc\]: headway"):
         apply_overrides({}, ["control.cacc.gain=1"])

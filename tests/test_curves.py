@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from coordinator.scenarios import load_scenario
-from robot_agent.reference import VelocityProfile
+from platoon_sim.coordinator.scenarios import load_scenario
+from platoon_sim.robot_agent.reference import VelocityProfile
 from tests.runtime_helpers import Recorded, Run
 
 pytestmark = pytest.mark.integration

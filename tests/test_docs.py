@@ -6,8 +6,8 @@ import re
 import msgspec
 import pytest
 
-from protocol import ranges
-from protocol.scenario import Fault, Patch, Scenario
+from platoon_sim.protocol.scenario import ranges
+from platoon_sim.protocol.scenario.spec import Fault, Patch, Scenario
 from tests.conftest import ROOT
 
 DOC = ROOT / "docs" / "scenarios.md"
@@ -84,7 +84,7 @@ def test_every_number_has_a_range_and_the_docs_print_it(prefix, kind):
 
 
 def test_a_value_just_outside_its_range_is_refused_naming_the_key():
-    from protocol.scenario import ScenarioError, apply_overrides, from_dict
+    from platoon_sim.protocol.scenario.spec import ScenarioError, apply_overrides, from_dict
 
     import typing
 

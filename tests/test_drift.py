@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coordinator.inprocess import run_inprocess
-from coordinator.scenarios import load_scenario
+from platoon_sim.coordinator.inprocess import run_inprocess
+from platoon_sim.coordinator.scenarios import load_scenario
 
 
 def test_symmetric_tyres_on_a_uniform_floor_slip_straight():

@@ -11,10 +11,10 @@ import typing
 import numpy as np
 import pytest
 
-from coordinator.inprocess import run_inprocess
-from coordinator.scenarios import load_scenario
-from protocol.faults import KINDS, FaultSchedule
-from protocol.scenario import Fault, from_dict
+from platoon_sim.coordinator.inprocess import run_inprocess
+from platoon_sim.coordinator.scenarios import load_scenario
+from platoon_sim.protocol.scenario.faults import KINDS, FaultSchedule
+from platoon_sim.protocol.scenario.spec import Fault, from_dict
 from tests.conftest import run_platoon
 from tests.runtime_helpers import Run, read_mcap
 

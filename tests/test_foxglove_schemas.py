@@ -7,7 +7,7 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from recorder.foxglove import SCHEMAS
+from platoon_sim.recorder.formats.foxglove import SCHEMAS
 from tests.runtime_helpers import Run
 
 pytestmark = pytest.mark.integration

@@ -10,12 +10,12 @@ import math
 import numpy as np
 import pytest
 
-from coordinator.cli import main
-from coordinator.inprocess import run_inprocess
-from coordinator.scenarios import load_scenario
-from protocol.messages import FrictionObservation
-from robot_agent.estimator import MARGIN_REL, PRIOR_REL
-from robot_agent.friction_map import MAP_DELAY_STEPS, FrictionMap, MapInbox
+from platoon_sim.coordinator.cli import main
+from platoon_sim.coordinator.inprocess import run_inprocess
+from platoon_sim.coordinator.scenarios import load_scenario
+from platoon_sim.protocol.wire.messages import FrictionObservation
+from platoon_sim.robot_agent.estimator import MARGIN_REL, PRIOR_REL
+from platoon_sim.robot_agent.friction_map import MAP_DELAY_STEPS, FrictionMap, MapInbox
 from tests.runtime_helpers import Recorded, Run, read_mcap
 
 NOMINAL = 0.24

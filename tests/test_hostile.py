@@ -13,7 +13,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from protocol.bus import BusOptions
+from platoon_sim.protocol.runtime.bus import BusOptions
 from tests.runtime_helpers import Run, events, read_mcap, wait_for
 
 pytestmark = pytest.mark.integration

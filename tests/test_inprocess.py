@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coordinator.inprocess import run_inprocess
-from coordinator.scenarios import load_scenario
-from protocol.scenario import apply_overrides, from_dict
+from platoon_sim.coordinator.inprocess import run_inprocess
+from platoon_sim.coordinator.scenarios import load_scenario
+from platoon_sim.protocol.scenario.spec import apply_overrides, from_dict
 
 
 def _single(limited: bool):

@@ -8,7 +8,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from recorder import integrity
+from platoon_sim.recorder.read import integrity
 from tests.conftest import run_platoon
 from tests.runtime_helpers import Run
 

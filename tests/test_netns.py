@@ -14,8 +14,8 @@ import time
 import pytest
 import zenoh
 
-from protocol.bus import BusOptions
-from coordinator.launcher import terminate
+from platoon_sim.protocol.runtime.bus import BusOptions
+from platoon_sim.coordinator.launcher import terminate
 from tests.conftest import ROOT, free_port, wait_liveliness
 from tests.runtime_helpers import events, read_mcap
 
@@ -75,7 +75,7 @@ def test_robot_behind_a_cut_link_is_failed_alone_and_rejoins(tmp_path, mode, set
 
     def start(name: str, args: list[str], prefix: list[str] = ()) -> None:
         logs[name] = open(tmp_path / f"{name}.log", "w")
-        procs[name] = subprocess.Popen([*prefix, sys.executable, "-m", "coordinator.cli", *args], cwd=ROOT, env=env,
+        procs[name] = subprocess.Popen([*prefix, sys.executable, "-m", "platoon_sim.coordinator.cli", *args], cwd=ROOT, env=env,
                                        stdout=logs[name], stderr=subprocess.STDOUT)
 
     mcap = tmp_path / "run.mcap"

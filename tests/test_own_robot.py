@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from coordinator.harness import Harness, processes_with
-from protocol.params import RobotParams
+from platoon_sim.coordinator.harness import Harness, processes_with
+from platoon_sim.protocol.scenario.params import RobotParams
 from tests.conftest import ROOT, run_platoon, wait_for
 from tests.runtime_helpers import read_mcap
 
@@ -117,7 +117,7 @@ def test_a_run_whose_external_robot_dies_before_the_start_is_stopped(platoon_run
     assert wait_for(lambda: not processes_with(result.endpoint), 5)
 
 
-DOC_TEST_CONFTEST = 'pytest_plugins = ["coordinator.pytest_plugin"]  # and the entry point: loaded once\n'
+DOC_TEST_CONFTEST = 'pytest_plugins = ["platoon_sim.coordinator.pytest_plugin"]  # and the entry point: loaded once\n'
 FAILING_TEST = '''
 def test_fails_while_its_run_goes_on(platoon_run):
     run = platoon_run.start("paper-platoon", set={"sim.duration": 60.0})

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from protocol.params import RobotParams
+from platoon_sim.protocol.scenario.params import RobotParams
 from tests import wheelhouse
 from tests.conftest import ROOT, free_port
 
@@ -61,8 +61,10 @@ def test_wheel_carries_scenarios_licence_and_metadata(installed):
     wheel = next((installed.parent.parent / "dist").glob("platoon_sim-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     bundled = sorted(p.name for p in (ROOT / "scenarios").glob("*.toml"))
-    assert sorted(Path(n).name for n in names if n.startswith("scenarios/") and n.endswith(".toml")) == bundled
+    assert sorted(Path(n).name for n in names if n.startswith("platoon_sim/scenarios/") and n.endswith(".toml")) == bundled
     assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
+    # one import name: nothing at the top of site-packages that another distribution could own
+    assert {n.split("/")[0] for n in names if ".dist-info/" not in n} == {"platoon_sim"}
     meta = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith(".dist-info/METADATA"))).decode()
     assert "License-Expression: MIT" in meta
     assert "Classifier: Programming Language :: Python :: 3.11" in meta
@@ -72,7 +74,7 @@ def test_wheel_carries_scenarios_licence_and_metadata(installed):
 
 def test_installed_code_is_the_wheel_not_the_checkout(installed, tmp_path):
     out = _check([str(installed / "python"), "-c",
-                  "import coordinator, scenarios, world, recorder; print(coordinator.__file__, scenarios.__file__)"],
+                  "from platoon_sim import coordinator, scenarios, world, recorder; print(coordinator.__file__, scenarios.__file__)"],
                  cwd=tmp_path).stdout
     for path in out.split():
         assert Path(path).is_relative_to(installed.parent), path

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from coordinator.inprocess import run_inprocess
-from coordinator.scenarios import load_scenario
-from protocol.messages import Pose
-from protocol.scenario import from_dict
-from robot_agent.path import Polyline
-from robot_agent.reference import ReferenceGenerator
+from platoon_sim.coordinator.inprocess import run_inprocess
+from platoon_sim.coordinator.scenarios import load_scenario
+from platoon_sim.protocol.wire.messages import Pose
+from platoon_sim.protocol.scenario.spec import from_dict
+from platoon_sim.robot_agent.path import Polyline
+from platoon_sim.robot_agent.reference import ReferenceGenerator
 
 R = 0.5  # radius of the predecessor's circle [m]
 V = 0.4

@@ -6,12 +6,12 @@ import math
 import msgspec
 import pytest
 
-from coordinator.cli import main
-from protocol import codec
-from protocol.keys import Keys
-from protocol.messages import Cmd, Pose, RobotTruth, Sensors, Truth, WheelTruth
-from protocol.params import RobotParams, derived
-from protocol.scenario import ScenarioError, apply_overrides, from_dict, load, parse_value
+from platoon_sim.coordinator.cli import main
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.wire.keys import Keys
+from platoon_sim.protocol.wire.messages import Cmd, Pose, RobotTruth, Sensors, Truth, WheelTruth
+from platoon_sim.protocol.scenario.params import RobotParams, derived
+from platoon_sim.protocol.scenario.spec import ScenarioError, apply_overrides, from_dict, load, parse_value
 
 
 def test_roundtrip_every_field_survives():
@@ -116,7 +116,7 @@ def test_robot_side_motor_model_matches_the_worlds():
     """The robot's estimator and the world must agree on what the motor delivers."""
     import numpy as np
 
-    from world.motor import envelope_torque
+    from platoon_sim.world.motor import envelope_torque
 
     p = RobotParams()
     rng = np.random.default_rng(4)

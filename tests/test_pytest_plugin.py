@@ -4,16 +4,16 @@ from __future__ import annotations
 import sys
 from importlib.metadata import entry_points
 
-import coordinator.pytest_plugin as plugin
-from coordinator.harness import Harness, fill, set_args
-from protocol.scenario import apply_overrides
+import platoon_sim.coordinator.pytest_plugin as plugin
+from platoon_sim.coordinator.harness import Harness, fill, set_args
+from platoon_sim.protocol.scenario.spec import apply_overrides
 
 
 def test_the_plugin_is_registered_once_although_named_twice(request):
-    eps = [ep for ep in entry_points(group="pytest11") if ep.value == "coordinator.pytest_plugin"]
+    eps = [ep for ep in entry_points(group="pytest11") if ep.value == "platoon_sim.coordinator.pytest_plugin"]
     assert len(eps) == 1, "the pytest11 entry point is missing (reinstall: pip install -e .)"
     pm = request.config.pluginmanager
-    assert [name for name, p in pm.list_name_plugin() if p is plugin] == ["coordinator.pytest_plugin"]
+    assert [name for name, p in pm.list_name_plugin() if p is plugin] == ["platoon_sim.coordinator.pytest_plugin"]
 
 
 def test_the_fixture_is_a_harness(platoon_run):

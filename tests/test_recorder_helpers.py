@@ -11,7 +11,7 @@ import sys
 
 import zenoh
 
-from protocol.bus import BusOptions
+from platoon_sim.protocol.runtime.bus import BusOptions
 from tests.conftest import ROOT, free_port, wait_for, wait_liveliness  # noqa: F401 (re-exported)
 
 PYTHON = sys.executable

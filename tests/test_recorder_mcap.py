@@ -19,13 +19,14 @@ try:  # tests/ as a package or as a plain directory on sys.path
 except ImportError:
     from test_recorder_helpers import ROOT, check_schema, child_env, validate
 
-from protocol import codec
-from protocol.keys import Keys
-from protocol.keys import MESSAGE_TYPES
-from protocol.messages import CameraPoses, CameraRobot, Control, Pose, RobotTruth, Truth, WheelTruth
-from recorder import foxglove, reader
-from recorder.mcap_writer import RecordingWriter, inline_json_schema
-from recorder.process import Recorder
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.wire.keys import Keys
+from platoon_sim.protocol.wire.keys import MESSAGE_TYPES
+from platoon_sim.protocol.wire.messages import CameraPoses, CameraRobot, Control, Pose, RobotTruth, Truth, WheelTruth
+from platoon_sim.recorder.formats import foxglove
+from platoon_sim.recorder.read import reader
+from platoon_sim.recorder.record.writer import RecordingWriter, inline_json_schema
+from platoon_sim.recorder.record.process import Recorder
 
 KEYS = Keys("platoon")
 
@@ -303,7 +304,7 @@ def test_killed_writer_is_readable_up_to_last_flush(tmp_path):
     path = tmp_path / "killed.mcap"
     script = textwrap.dedent(f"""
         import sys, time
-        from recorder.mcap_writer import RecordingWriter
+        from platoon_sim.recorder.record.writer import RecordingWriter
         w = RecordingWriter({str(path)!r}, flush_interval=0.1)
         w.add_metadata("scenario", {{"json": '{{"name": "killed"}}'}})
         for n in range(200):
@@ -389,7 +390,7 @@ def test_writer_makes_the_file_mcaps_writer_makes(tmp_path, monkeypatch, compres
     import zstandard
     from mcap.writer import Writer
 
-    from recorder.mcap_writer import COMPRESSIONS, LIBRARY, ZSTD_LEVEL
+    from platoon_sim.recorder.record.writer import COMPRESSIONS, LIBRARY, ZSTD_LEVEL
 
     monkeypatch.setattr(mcap.writer, "zstandard", types.SimpleNamespace(
         compress=lambda data: zstandard.compress(data, level=ZSTD_LEVEL)))

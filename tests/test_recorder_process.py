@@ -14,10 +14,10 @@ try:  # tests/ as a package or as a plain directory on sys.path
 except ImportError:
     from test_recorder_helpers import endpoint, free_port, open_session, start_module, wait_for, wait_liveliness
 
-from protocol import codec
-from protocol.messages import (CameraPoses, CameraRobot, Clock, Control, Event, Pose, RobotTruth, Sensors,
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.wire.messages import (CameraPoses, CameraRobot, Clock, Control, Event, Pose, RobotTruth, Sensors,
                                Status, Truth)
-from recorder import reader
+from platoon_sim.recorder.read import reader
 
 pytestmark = pytest.mark.integration
 
@@ -48,7 +48,7 @@ def _stop(proc, timeout=10.0):
 def test_record_end_to_end(bus, tmp_path):
     session, ep = bus
     out = tmp_path / "run.mcap"
-    proc = start_module("coordinator.cli", "record", "--out", str(out), "--no-config", "--connect", ep)
+    proc = start_module("platoon_sim.coordinator.cli", "record", "--out", str(out), "--no-config", "--connect", ep)
     try:
         assert wait_liveliness(session, "platoon/alive/recorder/*", timeout=10), "recorder never came up"
         token = session.liveliness().declare_token("platoon/alive/robot/1")
@@ -115,7 +115,7 @@ def test_record_stores_scenario_and_finishes_on_sigterm(bus, tmp_path):
     scenario = json.dumps({"name": "from-coordinator", "recorder": {"enabled": True, "flush_interval": 0.2}})
     queryable = session.declare_queryable("platoon/config", lambda q: q.reply("platoon/config", scenario.encode()))
     out = tmp_path / "cfg.mcap"
-    proc = start_module("coordinator.cli", "record", "--out", str(out), "--connect", ep, "--config-timeout", "10")
+    proc = start_module("platoon_sim.coordinator.cli", "record", "--out", str(out), "--connect", ep, "--config-timeout", "10")
     try:
         assert wait_liveliness(session, "platoon/alive/recorder/*", timeout=10)
         assert wait_for(lambda: out.exists() and reader.read_scenario(out) is not None, timeout=5)
@@ -138,7 +138,7 @@ def test_record_stores_scenario_and_finishes_on_sigterm(bus, tmp_path):
 def test_killed_recorder_file_is_readable_up_to_last_flush(bus, tmp_path):
     session, ep = bus
     out = tmp_path / "killed.mcap"
-    proc = start_module("coordinator.cli", "record", "--out", str(out), "--no-config", "--connect", ep,
+    proc = start_module("platoon_sim.coordinator.cli", "record", "--out", str(out), "--no-config", "--connect", ep,
                         "--flush-interval", "0.2")
     try:
         assert wait_liveliness(session, "platoon/alive/recorder/*", timeout=10)

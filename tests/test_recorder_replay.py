@@ -12,12 +12,12 @@ try:  # tests/ as a package or as a plain directory on sys.path
 except ImportError:
     from test_recorder_helpers import endpoint, free_port, open_session, run_module, wait_for
 
-from protocol import codec
-from protocol.keys import Keys
-from protocol.messages import Clock, Control, Pose, RobotTruth, Truth
-from recorder import reader
-from recorder.mcap_writer import RecordingWriter
-from recorder.process import Recorder
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.wire.keys import Keys
+from platoon_sim.protocol.wire.messages import Clock, Control, Pose, RobotTruth, Truth
+from platoon_sim.recorder.read import reader
+from platoon_sim.recorder.record.writer import RecordingWriter
+from platoon_sim.recorder.record.process import Recorder
 
 pytestmark = pytest.mark.integration
 
@@ -83,7 +83,7 @@ def listener():
 
 
 def replay(listener, recording, *args):
-    return run_module("coordinator.cli", "replay", str(recording), "--connect", listener.ep, "--wait", "5", "--quiet", *args)
+    return run_module("platoon_sim.coordinator.cli", "replay", str(recording), "--connect", listener.ep, "--wait", "5", "--quiet", *args)
 
 
 def test_replay_same_messages_same_order(listener, recording):
@@ -134,7 +134,7 @@ def test_replay_errors(listener, recording, tmp_path):
 
 
 def test_info_prints_channels(recording):
-    r = run_module("recorder.info", str(recording))
+    r = run_module("platoon_sim.recorder.read.info", str(recording))
     assert r.returncode == 0, r.stderr
     out = r.stdout
     for topic in ("platoon/sim/clock", "platoon/robot/1/pose", "/foxglove/tf", "/foxglove/scene", "platoon/_rejected"):
@@ -143,7 +143,7 @@ def test_info_prints_channels(recording):
     assert "replay-test" in out and "robots.count=2" in out
     assert "rejected messages: 1" in out
     assert "duration (sim): 0.600 s" in out
-    j = json.loads(run_module("recorder.info", str(recording), "--json").stdout)
+    j = json.loads(run_module("platoon_sim.recorder.read.info", str(recording), "--json").stdout)
     counts = {c["topic"]: c["count"] for c in j["channels"]}
     assert counts["platoon/robot/2/pose"] == 30 and j["rejected"] == 1 and j["complete"] is True
     assert j["scenario"]["name"] == "replay-test"
@@ -152,10 +152,10 @@ def test_info_prints_channels(recording):
 def test_info_bad_file(tmp_path):
     bad = tmp_path / "junk.mcap"
     bad.write_bytes(b"\x00" * 100)
-    r = run_module("recorder.info", str(bad))
+    r = run_module("platoon_sim.recorder.read.info", str(bad))
     assert r.returncode == 2
     assert r.stderr.strip() == f"error: {bad}: not an MCAP recording (bad magic bytes)"
-    r = run_module("recorder.info", str(tmp_path / "missing.mcap"))
+    r = run_module("platoon_sim.recorder.read.info", str(tmp_path / "missing.mcap"))
     assert r.returncode == 2 and "missing.mcap: no such file" in r.stderr and "Traceback" not in r.stderr
 
 
@@ -163,6 +163,6 @@ def test_info_on_cut_file(tmp_path):
     data = make_recording(tmp_path / "full.mcap", flush_each_step=True).read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
-    r = run_module("recorder.info", str(cut))
+    r = run_module("platoon_sim.recorder.read.info", str(cut))
     assert r.returncode == 1, r.stderr  # damaged (cut): described, exit 1
     assert "cut short" in r.stdout and "platoon/sim/clock" in r.stdout and "--recover" in r.stdout

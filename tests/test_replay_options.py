@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from recorder.mcap_writer import RecordingWriter
+from platoon_sim.recorder.record.writer import RecordingWriter
 from tests.test_recorder_helpers import PYTHON, ROOT, child_env, run_module, start_module, wait_for, wait_liveliness
 from tests.test_recorder_replay import Listener, make_recording
 
@@ -52,7 +52,7 @@ def listener():
 
 
 def start(listener, recording, *args, **kw) -> subprocess.Popen:
-    return start_module("coordinator.cli", "replay", *map(str, recording if isinstance(recording, list) else
+    return start_module("platoon_sim.coordinator.cli", "replay", *map(str, recording if isinstance(recording, list) else
                                                           [recording]),
                         "--connect", listener.ep, "--wait", "5", "--quiet", *args, **kw)
 
@@ -184,7 +184,7 @@ def test_keyboard_in_a_terminal(listener, small):
     """In a terminal: space resumes a --start-paused replay, q quits; the terminal is restored."""
     master, slave = pty.openpty()
     before = termios.tcgetattr(slave)
-    proc = subprocess.Popen([PYTHON, "-m", "coordinator.cli", "replay", str(small), "--connect", listener.ep,
+    proc = subprocess.Popen([PYTHON, "-m", "platoon_sim.coordinator.cli", "replay", str(small), "--connect", listener.ep,
                              "--wait", "5", "--quiet", "--topics", "sim/clock", "--start-paused", "--rate", "0.25"],
                             cwd=ROOT, env=child_env(), stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
@@ -244,22 +244,22 @@ def test_delay_waits_before_the_first_message(listener, small):
 
 
 def test_exclude_and_regex(listener, small):
-    r = run_module("coordinator.cli", "replay", str(small), "--connect", listener.ep, "--wait", "5", "--quiet",
+    r = run_module("platoon_sim.coordinator.cli", "replay", str(small), "--connect", listener.ep, "--wait", "5", "--quiet",
                    "--rate", "max", "--topics", "robot/*", "--exclude", "robot/2/*")
     assert r.returncode == 0, r.stderr
     assert wait_for(lambda: len(listener.got) >= 30, timeout=5)
     time.sleep(0.1)
     assert {k for k, _, _ in listener.got} == {"platoon/robot/1/pose"}
     listener.got.clear()
-    r = run_module("coordinator.cli", "replay", str(small), "--connect", listener.ep, "--wait", "5", "--quiet",
+    r = run_module("platoon_sim.coordinator.cli", "replay", str(small), "--connect", listener.ep, "--wait", "5", "--quiet",
                    "--rate", "max", "--regex", "--topics", "platoon/(sim|world)/.*", "--exclude", ".*truth")
     assert r.returncode == 0, r.stderr
     assert wait_for(lambda: len(listener.got) >= 31, timeout=5)
     time.sleep(0.1)
     assert {k for k, _, _ in listener.got} == {"platoon/sim/clock", "platoon/sim/control"}
-    r = run_module("coordinator.cli", "replay", str(small), "--connect", listener.ep, "--regex", "--topics", "sim/(")
+    r = run_module("platoon_sim.coordinator.cli", "replay", str(small), "--connect", listener.ep, "--regex", "--topics", "sim/(")
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "bad regular expression" in r.stderr
-    r = run_module("coordinator.cli", "replay", str(small), "--connect", listener.ep, "--exclude", "*")
+    r = run_module("platoon_sim.coordinator.cli", "replay", str(small), "--connect", listener.ep, "--exclude", "*")
     assert r.returncode == 2 and "no channel matches (all) without *" in r.stderr
 
 
@@ -271,7 +271,7 @@ def test_several_files_merge_by_log_time(listener, small, tmp_path):
         w.write("other/sim/clock", 10_000_000 + k * 20_000_000, 0, b'{"step":%d,"t":%.2f}' % (k, 0.01 + 0.02 * k),
                 "json", b"{}")
     w.close()
-    r = run_module("coordinator.cli", "replay", str(small), str(other), "--connect", listener.ep, "--wait", "5",
+    r = run_module("platoon_sim.coordinator.cli", "replay", str(small), str(other), "--connect", listener.ep, "--wait", "5",
                    "--quiet", "--rate", "max", "--topics", "sim/clock")
     assert r.returncode == 0, r.stderr
     assert wait_for(lambda: len(listener.got) >= 60, timeout=5)

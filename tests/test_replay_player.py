@@ -8,9 +8,9 @@ import time
 
 import pytest
 
-from recorder import replay_control as control
-from recorder.playback import Timeline
-from recorder.replay_source import END, LOOP_END, Item, ReadAhead, channel_matcher
+from platoon_sim.recorder.replay import control as control
+from platoon_sim.recorder.replay.timeline import Timeline
+from platoon_sim.recorder.replay.source import END, LOOP_END, Item, ReadAhead, channel_matcher
 
 S = 1_000_000_000  # ns per s
 

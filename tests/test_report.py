@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator.cli import main
-from protocol import codec
-from protocol.messages import CameraPoses, CameraRobot, Event, Pose, RobotTruth, Status, Truth, WheelTruth
-from protocol.scenario import from_dict, to_json
-from recorder import report
-from recorder.mcap_writer import RecordingWriter, message_schema, schema_name
+from platoon_sim.coordinator.cli import main
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.wire.messages import CameraPoses, CameraRobot, Event, Pose, RobotTruth, Status, Truth, WheelTruth
+from platoon_sim.protocol.scenario.spec import from_dict, to_json
+from platoon_sim.analysis import report
+from platoon_sim.recorder.record.writer import RecordingWriter, message_schema, schema_name
 
 NS = "lab"  # not the default namespace: the report must find it from the topics
 DT = 0.01
@@ -197,7 +197,7 @@ def test_report_default_out_dir_and_no_plots(rec, capsys):
 
 
 def test_mu_plot_only_when_the_estimate_moves(tmp_path):
-    from recorder import plots
+    from platoon_sim.analysis import plots
 
     data = report.load_run(make_recording(tmp_path / "r.mcap"))
     data.robots[2].mu_estimate[:] = data.scenario.limiter.mu_nominal
@@ -214,7 +214,7 @@ def _tick_texts(fig) -> list[str]:
 def test_fig5c_gives_overlapping_robots_a_panel_each(rec):
     """The synthetic robots all drive at y = 0: in one panel robot 2's lines would hide robot
     1's. Their x positions are 0.5 m apart and stay in one panel."""
-    from recorder import plots
+    from platoon_sim.analysis import plots
 
     data = report.load_run(rec)
     fig = plots.positions_figure(data, "y", "Fig. 5(c)")
@@ -225,7 +225,7 @@ def test_fig5c_gives_overlapping_robots_a_panel_each(rec):
 
 
 def test_many_overlapping_robots_share_a_panel_with_a_marker_each(rec):
-    from recorder import plots
+    from platoon_sim.analysis import plots
 
     data = report.load_run(rec)
     data.robots = {rid: dataclasses.replace(data.robots[1 + rid % 2], id=rid) for rid in range(1, 7)}
@@ -238,7 +238,7 @@ def test_many_overlapping_robots_share_a_panel_with_a_marker_each(rec):
 def test_mm_axes_have_no_offset_or_power_notation(rec, monkeypatch):
     """Numerical noise of 1e-15 m once drew a mm axis labelled `1e-12`: plain ticks, at least
     1 mm of range."""
-    from recorder import plots
+    from platoon_sim.analysis import plots
 
     data = report.load_run(rec)
     for i, s in enumerate(data.robots.values()):
@@ -259,7 +259,7 @@ def test_mm_axes_have_no_offset_or_power_notation(rec, monkeypatch):
 
 
 def test_overlapping_curves():
-    from recorder import plots
+    from platoon_sim.analysis import plots
 
     t = np.linspace(0, 10, 101)
     assert plots.overlapping([(t, np.zeros_like(t)), (t, np.zeros_like(t) + 0.01)], span=1.0)

@@ -9,18 +9,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol import codec
-from protocol.messages import Cmd, Pose, Sensors, Status
-from protocol.params import RobotParams
-from protocol.scenario import Limiter as LimiterConfig
-from protocol.scenario import from_dict
-from robot_agent.controller import (InnerLoop, OuterLoop, combine_torques, split_torques,
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.wire.messages import Cmd, Pose, Sensors, Status
+from platoon_sim.protocol.scenario.params import RobotParams
+from platoon_sim.protocol.scenario.spec import Limiter as LimiterConfig
+from platoon_sim.protocol.scenario.spec import from_dict
+from platoon_sim.robot_agent.controller import (InnerLoop, OuterLoop, combine_torques, split_torques,
                                     tracking_error)
-from robot_agent.core import RobotCore
-from robot_agent.encoder import Encoder, counts_of
-from robot_agent.limiter import TorqueLimiter
-from robot_agent.odometry import Odometry, arc_step, wrap_angle
-from robot_agent.reference import (PiecewiseLinear, ReferenceGenerator, VelocityProfile,
+from platoon_sim.robot_agent.core import RobotCore
+from platoon_sim.robot_agent.encoder import Encoder, counts_of
+from platoon_sim.robot_agent.limiter import TorqueLimiter
+from platoon_sim.robot_agent.odometry import Odometry, arc_step, wrap_angle
+from platoon_sim.robot_agent.reference import (PiecewiseLinear, ReferenceGenerator, VelocityProfile,
                                    VirtualReference, neighbour_of)
 
 P = RobotParams()
@@ -534,9 +534,9 @@ def test_reference_jump_is_not_differentiated_into_feed_forward():
 
 
 def test_adaptive_limit_only_lowers_mu_unless_asked():
-    from protocol.params import RobotParams
-    from protocol.scenario import Limiter
-    from robot_agent.limiter import TorqueLimiter
+    from platoon_sim.protocol.scenario.params import RobotParams
+    from platoon_sim.protocol.scenario.spec import Limiter
+    from platoon_sim.robot_agent.limiter import TorqueLimiter
 
     p = RobotParams()
     lim = TorqueLimiter(p, Limiter(adaptive=True, mu_nominal=0.24))

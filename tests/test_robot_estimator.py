@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from protocol.messages import CameraPoses, CameraRobot, Sensors
-from protocol.params import RobotParams
-from protocol.scenario import from_dict
-from robot_agent.core import RobotCore
-from robot_agent.encoder import Encoder
-from robot_agent.estimator import FrictionEstimator
+from platoon_sim.protocol.wire.messages import CameraPoses, CameraRobot, Sensors
+from platoon_sim.protocol.scenario.params import RobotParams
+from platoon_sim.protocol.scenario.spec import from_dict
+from platoon_sim.robot_agent.core import RobotCore
+from platoon_sim.robot_agent.encoder import Encoder
+from platoon_sim.robot_agent.estimator import FrictionEstimator
 
 P = RobotParams()
 N = P.normal_load

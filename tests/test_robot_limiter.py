@@ -8,14 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from coordinator.inprocess import run_inprocess
-from coordinator.scenarios import load_scenario
-from protocol.params import RobotParams
-from protocol.scenario import Limiter as LimiterConfig
-from protocol.scenario import from_dict
-from robot_agent.limiter import Motion, TorqueLimiter, speed_scale, turn_forces
-from robot_agent.reference import ProfileClock, VelocityProfile, VirtualReference
-from world import WorldCore
+from platoon_sim.coordinator.inprocess import run_inprocess
+from platoon_sim.coordinator.scenarios import load_scenario
+from platoon_sim.protocol.scenario.params import RobotParams
+from platoon_sim.protocol.scenario.spec import Limiter as LimiterConfig
+from platoon_sim.protocol.scenario.spec import from_dict
+from platoon_sim.robot_agent.limiter import Motion, TorqueLimiter, speed_scale, turn_forces
+from platoon_sim.robot_agent.reference import ProfileClock, VelocityProfile, VirtualReference
+from platoon_sim.world import WorldCore
 
 P = RobotParams()
 N = P.normal_load

@@ -8,8 +8,9 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 
-from coordinator.cli import main
-from recorder import reader, ros2_export
+from platoon_sim.coordinator.cli import main
+from platoon_sim.recorder.read import reader
+from platoon_sim.recorder.formats import ros2 as ros2_export
 from tests.test_report import DT, NS, STEPS, make_recording, truth_x
 
 

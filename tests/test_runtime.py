@@ -10,7 +10,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from protocol.bus import BusOptions
+from platoon_sim.protocol.runtime.bus import BusOptions
 from tests.runtime_helpers import Run, events, read_mcap, wait_for
 
 pytestmark = pytest.mark.integration
@@ -123,7 +123,7 @@ def test_lockstep_run_completes_after_a_robot_dies(platoon_run):
 
 
 def test_sigkill_of_the_recorder_leaves_a_readable_file(tmp_path):
-    from recorder.reader import iter_messages
+    from platoon_sim.recorder.read.reader import iter_messages
 
     run = Run(tmp_path, "paper-platoon", "sim.duration=60", "sim.mode=\"realtime\"")
     pid = wait_for(lambda: run.child_pid("record"), timeout=30)

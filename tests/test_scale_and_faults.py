@@ -81,9 +81,9 @@ def test_realtime_starts_its_clock_once_every_robot_answered_step_zero(tmp_path)
 
 
 def test_truncated_truth_counts_as_missing_in_the_completeness_report():
-    from protocol.keys import Keys
-    from protocol.messages import Truth, WorldSummary
-    from recorder.completeness import Completeness, missing_text
+    from platoon_sim.protocol.wire.keys import Keys
+    from platoon_sim.protocol.wire.messages import Truth, WorldSummary
+    from platoon_sim.recorder.record.completeness import Completeness, missing_text
 
     c = Completeness(Keys("ns"))
     for step in (0, 1, 2, 5):
@@ -109,12 +109,12 @@ def test_the_last_clock_alone_ends_a_run_only_when_the_summary_is_overdue():
     ends the run SUMMARY_GRACE later instead of never."""
     import threading
 
-    from coordinator.run import SUMMARY_GRACE, Coordinator
+    from platoon_sim.coordinator.run import SUMMARY_GRACE, Coordinator
 
-    from coordinator.scenarios import load_scenario
-    from protocol import codec
-    from protocol.limits import RunLimits
-    from protocol.messages import Clock
+    from platoon_sim.coordinator.scenarios import load_scenario
+    from platoon_sim.protocol.wire import codec
+    from platoon_sim.protocol.wire.limits import RunLimits
+    from platoon_sim.protocol.wire.messages import Clock
 
     class LastClock:  # the clock ring, holding the last step's clock
         def try_recv(self):

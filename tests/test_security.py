@@ -20,9 +20,9 @@ import msgspec
 import pytest
 import zenoh
 
-from protocol import codec
-from protocol.bus import BusOptions
-from protocol.messages import Control, RobotTruth, State, Truth
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.runtime.bus import BusOptions
+from platoon_sim.protocol.wire.messages import Control, RobotTruth, State, Truth
 from tests.conftest import ROOT, free_port, platoon_cmd, run_platoon, wait_for
 from tests.runtime_helpers import Run, read_mcap
 

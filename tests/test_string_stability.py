@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator.cli import main
-from protocol import codec
-from protocol.messages import RobotTruth, Truth, WheelTruth
-from protocol.scenario import from_dict, to_json
-from recorder import report
-from recorder.mcap_writer import RecordingWriter, message_schema, schema_name
+from platoon_sim.coordinator.cli import main
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.wire.messages import RobotTruth, Truth, WheelTruth
+from platoon_sim.protocol.scenario.spec import from_dict, to_json
+from platoon_sim.analysis import report
+from platoon_sim.recorder.record.writer import RecordingWriter, message_schema, schema_name
 from tests.runtime_helpers import Recorded, Run
 
 DT = 0.01

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from protocol.scenario import from_dict
-from world.camera import Camera
+from platoon_sim.protocol.scenario.spec import from_dict
+from platoon_sim.world.camera import Camera
 
 STEP = 0.01  # control period: the world polls the camera once per control step
 

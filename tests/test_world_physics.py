@@ -10,10 +10,10 @@ import math
 import numpy as np
 import pytest
 
-from protocol.params import RobotParams
-from protocol.scenario import from_dict
-from world import WorldCore
-from world.motor import Motor, envelope_torque
+from platoon_sim.protocol.scenario.params import RobotParams
+from platoon_sim.protocol.scenario.spec import from_dict
+from platoon_sim.world import WorldCore
+from platoon_sim.world.motor import Motor, envelope_torque
 
 P = RobotParams()
 N0 = P.normal_load
@@ -85,7 +85,7 @@ def test_inactive_robots_get_zero_torque():
 def test_state_arrays_are_snapshots_and_inputs_never_recompile():
     """Arrays read from the core do not change under later steps, and any array-like
     input reaches the compiled kernel with the one signature it was compiled for."""
-    from world import kernel
+    from platoon_sim.world import kernel
 
     core = make_core(2, motor="envelope")
     core.step(both(0.05, 2))

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from protocol.params import RobotParams
-from protocol.scenario import from_dict
-from world import WorldCore
-from world.contact import ContactSolver
-from world.surface import Surface
+from platoon_sim.protocol.scenario.params import RobotParams
+from platoon_sim.protocol.scenario.spec import from_dict
+from platoon_sim.world import WorldCore
+from platoon_sim.world.contact import ContactSolver
+from platoon_sim.world.surface import Surface
 
 P = RobotParams()
 DT = 0.001

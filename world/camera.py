@@ -17,7 +17,7 @@ from collections import deque
 
 import numpy as np
 
-from protocol.scenario import Camera as CameraConfig
+from platoon_sim.protocol.scenario.spec import Camera as CameraConfig
 
 _EPS = 1e-9  # s, tolerance on capture/publication times (control steps are float multiples)
 _TAG = 0x4341_4D45  # stream tag "CAME"

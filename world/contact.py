@@ -46,9 +46,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from protocol.params import RobotParams
-from world import kernel
-from world.kernel import NEWTON_MAX_ITER, NEWTON_TOL, STICK_TOL  # noqa: F401  (re-exported)
+from platoon_sim.protocol.scenario.params import RobotParams
+from platoon_sim.world import kernel
+from platoon_sim.world.kernel import NEWTON_MAX_ITER, NEWTON_TOL, STICK_TOL  # noqa: F401  (re-exported)
 
 
 def _flat(*arrays):

@@ -22,13 +22,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from protocol.params import RobotParams
-from protocol.scenario import Scenario
-from world import kernel
-from world.contact import ContactSolver
-from world.kernel import AXP, PHI, TH0, THD0, THD1, UX, UY, VX, VY, W, X, Y
-from world.motor import Motor
-from world.surface import Surface
+from platoon_sim.protocol.scenario.params import RobotParams
+from platoon_sim.protocol.scenario.spec import Scenario
+from platoon_sim.world import kernel
+from platoon_sim.world.contact import ContactSolver
+from platoon_sim.world.kernel import AXP, PHI, TH0, THD0, THD1, UX, UY, VX, VY, W, X, Y
+from platoon_sim.world.motor import Motor
+from platoon_sim.world.surface import Surface
 
 _STATS = (("torque", kernel.S_TORQUE), ("force_long", kernel.S_FLONG), ("force_lat", kernel.S_FLAT),
           ("normal", kernel.S_NORMAL), ("slip_speed", kernel.S_SLIP), ("slipping", None),

@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from protocol.params import RobotParams
-from protocol.scenario import Motor as MotorConfig
-from world import kernel
+from platoon_sim.protocol.scenario.params import RobotParams
+from platoon_sim.protocol.scenario.spec import Motor as MotorConfig
+from platoon_sim.world import kernel
 
 
 def envelope_torque(tau_cmd: np.ndarray, wheel_rate: np.ndarray, peak: float, stall: float,

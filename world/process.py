@@ -14,16 +14,16 @@ import time
 
 import numpy as np
 
-from protocol import codec
-from protocol.bus import Node, StopFlag
-from protocol.limits import RunLimits
-from protocol.messages import CameraFix, Clock, Control, Sensors, State, WorldSummary
-from protocol.scenario import Scenario
-from protocol.shell import run_process
-from world.camera import Camera
-from world.motor import failed_robot_torques
-from world.dynamics import WorldCore
-from world.truth import camera_message, truth_message
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.runtime.bus import Node, StopFlag
+from platoon_sim.protocol.wire.limits import RunLimits
+from platoon_sim.protocol.wire.messages import CameraFix, Clock, Control, Sensors, State, WorldSummary
+from platoon_sim.protocol.scenario.spec import Scenario
+from platoon_sim.protocol.runtime.shell import run_process
+from platoon_sim.world.camera import Camera
+from platoon_sim.world.motor import failed_robot_torques
+from platoon_sim.world.dynamics import WorldCore
+from platoon_sim.world.truth import camera_message, truth_message
 
 TOKEN_GRACE = 0.3  # s between a robot's token going and the robot being failed
 STATE_QUEUE_PER_ROBOT = 64  # real time: states queued per robot between two ticks before the oldest drop

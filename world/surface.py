@@ -30,8 +30,8 @@ import math
 
 import numpy as np
 
-from protocol.scenario import Surface as SurfaceConfig
-from world import kernel
+from platoon_sim.protocol.scenario.spec import Surface as SurfaceConfig
+from platoon_sim.world import kernel
 
 N_WAVES = 6
 

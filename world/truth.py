@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from protocol.messages import CameraPoses, CameraRobot, RobotTruth, Truth, WheelTruth
+from platoon_sim.protocol.wire.messages import CameraPoses, CameraRobot, RobotTruth, Truth, WheelTruth
 
 SIDES = ("right", "left")
 

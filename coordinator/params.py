@@ -5,13 +5,13 @@ import json
 
 import msgspec
 
-from protocol.params import derived
-from protocol.scenario import apply_overrides, from_dict
+from platoon_sim.protocol.scenario.params import derived
+from platoon_sim.protocol.scenario.spec import apply_overrides, from_dict
 
 
 def run(args) -> int:
     if args.scenario:
-        from coordinator.scenarios import load_scenario
+        from platoon_sim.coordinator.scenarios import load_scenario
         scenario = load_scenario(args.scenario, args.overrides)
     else:
         scenario = from_dict(apply_overrides({}, args.overrides), "--set")

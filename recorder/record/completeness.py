@@ -9,8 +9,8 @@ never arrived between the first and the last one are counted instead.
 """
 from __future__ import annotations
 
-from protocol.keys import Keys
-from protocol.messages import CameraPoses, Clock, Sensors, State, Truth, WorldSummary
+from platoon_sim.protocol.wire.keys import Keys
+from platoon_sim.protocol.wire.messages import CameraPoses, Clock, Sensors, State, Truth, WorldSummary
 
 WORLD_CHANNELS = ("world/truth", "camera/poses", "sim/clock", "robot/{id}/sensors")
 

@@ -9,7 +9,7 @@ from typing import TypeVar
 
 import msgspec
 
-from protocol.messages import Message
+from platoon_sim.protocol.wire.messages import Message
 
 M = TypeVar("M", bound=Message)
 

@@ -36,7 +36,7 @@ from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Header, M
                           Schema)
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from recorder.reader import MAGIC, RecordingError, _open, is_internal
+from platoon_sim.recorder.read.reader import MAGIC, RecordingError, _open, is_internal
 
 try:
     import zstandard

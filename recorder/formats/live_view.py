@@ -17,10 +17,10 @@ from __future__ import annotations
 import argparse
 import json
 
-from protocol import codec
-from protocol.keys import Keys
-from recorder.foxglove import DERIVED_FROM, FoxgloveDeriver
-from recorder.mcap_writer import PERMISSIVE_SCHEMA, message_schema, schema_name
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.wire.keys import Keys
+from platoon_sim.recorder.formats.foxglove import DERIVED_FROM, FoxgloveDeriver
+from platoon_sim.recorder.record.writer import PERMISSIVE_SCHEMA, message_schema, schema_name
 
 DEFAULT_HOST = "127.0.0.1"
 

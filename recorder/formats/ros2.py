@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
-    from recorder.report import RunData
+    from platoon_sim.analysis.report import RunData
 
 DISTRO = "ROS2_JAZZY"  # message definitions (identical for these types since Humble) and hashes
 WORLD = "world"
@@ -149,8 +149,8 @@ def run(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from recorder.reader import RecordingError
-    from recorder.report import load_run
+    from platoon_sim.recorder.read.reader import RecordingError
+    from platoon_sim.analysis.report import load_run
 
     out = Path(args.ros2)
     if out.exists():

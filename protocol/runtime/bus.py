@@ -15,9 +15,9 @@ from typing import Callable
 
 import zenoh
 
-from protocol import codec
-from protocol.keys import DEFAULT_NAMESPACE, Keys
-from protocol.messages import Event
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.wire.keys import DEFAULT_NAMESPACE, Keys
+from platoon_sim.protocol.wire.messages import Event
 
 ENV_CONNECT = "PLATOON_ZENOH_CONNECT"
 ENV_LISTEN = "PLATOON_ZENOH_LISTEN"

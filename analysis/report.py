@@ -17,13 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from protocol import codec
-from protocol.keys import Keys
-from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Event, FrictionObservation, Pose, State, Status, Truth
-from protocol.scenario import Scenario, ScenarioError, from_json
-from recorder import integrity, reader
-from recorder.reader import RecordingError
-from recorder.summary import RunSummary, results_table, table_title
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.wire.keys import Keys
+from platoon_sim.protocol.wire.messages import WORLD_EVENT_KINDS, CameraPoses, Event, FrictionObservation, Pose, State, Status, Truth
+from platoon_sim.protocol.scenario.spec import Scenario, ScenarioError, from_json
+from platoon_sim.recorder.read import integrity
+from platoon_sim.recorder.read import reader
+from platoon_sim.recorder.read.reader import RecordingError
+from platoon_sim.analysis.summary import RunSummary, results_table, table_title
 
 # ---------------------------------------------------------------------------- data
 
@@ -533,7 +534,7 @@ def run(args: argparse.Namespace) -> int:
     _print_events(console, data)
     if getattr(args, "no_plots", False):
         return 0
-    from recorder import plots
+    from platoon_sim.analysis import plots
 
     out = Path(args.out) if getattr(args, "out", None) else default_out(data.path)
     try:

@@ -28,7 +28,7 @@ from mcap.records import (ChunkIndex, DataEnd, Footer, Header, Metadata, Metadat
                           SummaryOffset)
 from mcap.writer import LIBRARY_IDENTIFIER, MCAP0_MAGIC, CompressionType
 
-from protocol import codec
+from platoon_sim.protocol.wire import codec
 
 #: `--compression` names -> MCAP chunk compression.
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}

@@ -9,12 +9,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from protocol.codec import schema
-from protocol.keys import CHANNELS, CONTRACT_VERSION, Channel, channel_for
+from platoon_sim.protocol.wire.codec import schema
+from platoon_sim.protocol.wire.keys import CHANNELS, CONTRACT_VERSION, Channel, channel_for
 
-BEGIN = "<!-- generated from protocol/keys.py and protocol/messages.py: do not edit by hand -->"
+BEGIN = "<!-- generated from protocol/wire/keys.py and protocol/wire/messages.py: do not edit by hand -->"
 END = "<!-- end of generated part -->"
-DOC = Path(__file__).resolve().parent.parent / "docs" / "contract.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "contract.md"
 
 
 def message_schema(ch: Channel) -> dict | None:

@@ -18,7 +18,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from recorder.mcap_writer import LIVELINESS_SUFFIX, REJECTED_SUFFIX
+from platoon_sim.recorder.record.writer import LIVELINESS_SUFFIX, REJECTED_SUFFIX
 
 MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from protocol import messages as m
+from platoon_sim.protocol.wire import messages as m
 
 DEFAULT_NAMESPACE = "platoon"
 CONTRACT_VERSION = 2

@@ -12,8 +12,8 @@ from typing import Any, ClassVar, Literal
 
 import msgspec
 
-from protocol import ranges
-from protocol.params import RobotParams
+from platoon_sim.protocol.scenario import ranges
+from platoon_sim.protocol.scenario.params import RobotParams
 
 
 class ScenarioError(ValueError):
@@ -417,7 +417,7 @@ def load(path: str | Path, overrides: list[str] = (), seed: int | None = None) -
 
 def to_json(scenario: Scenario) -> bytes:
     """The resolved scenario as served on `NS/config`, with the contract version it speaks."""
-    from protocol.keys import CONTRACT_VERSION
+    from platoon_sim.protocol.wire.keys import CONTRACT_VERSION
 
     body = msgspec.json.encode(scenario)
     return b'{"contract_version":%d,' % CONTRACT_VERSION + body[1:]

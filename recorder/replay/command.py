@@ -27,15 +27,16 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from protocol.argtypes import bounded
-from protocol import codec
-from protocol.bus import ENV_NAMESPACE, BusOptions, Node, StopFlag
-from protocol.messages import Clock
-from recorder import integrity, live_view
-from recorder import replay_control as control
-from recorder.playback import Timeline
-from recorder.reader import RecordingError, is_internal, iter_messages, summary
-from recorder.replay_source import END, LOOP_END, ReadAhead, Source, channel_matcher, merged
+from platoon_sim.protocol.runtime.argtypes import bounded
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.runtime.bus import ENV_NAMESPACE, BusOptions, Node, StopFlag
+from platoon_sim.protocol.wire.messages import Clock
+from platoon_sim.recorder.read import integrity
+from platoon_sim.recorder.formats import live_view
+from platoon_sim.recorder.replay import control as control
+from platoon_sim.recorder.replay.timeline import Timeline
+from platoon_sim.recorder.read.reader import RecordingError, is_internal, iter_messages, summary
+from platoon_sim.recorder.replay.source import END, LOOP_END, ReadAhead, Source, channel_matcher, merged
 
 
 def parse_rate(text: str) -> float:

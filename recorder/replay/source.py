@@ -25,7 +25,7 @@ from typing import Callable, Iterator
 
 from mcap.reader import SeekingReader
 
-from recorder.reader import iter_messages
+from platoon_sim.recorder.read.reader import iter_messages
 
 
 def channel_matcher(include: list[str] | None, exclude: list[str] | None, regex: bool = False):

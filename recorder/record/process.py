@@ -23,20 +23,20 @@ from pathlib import Path
 
 import msgspec
 
-from protocol import codec
-from protocol.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread, zenoh_log_to_stdout
-from protocol.keys import CONTRACT_VERSION, Keys
-from protocol.limits import RunLimits
-from protocol.messages import Control, Event, WorldSummary
-from protocol.shell import settle_memory, watch_coordinator
-from recorder import live_view
-from recorder.completeness import Completeness, missing_text
-from recorder.foxglove import DERIVED_FROM, FoxgloveDeriver, sim_ns
-from recorder.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
-from recorder.mcap_writer import (COMPRESSIONS, LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA,
+from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.runtime.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread, zenoh_log_to_stdout
+from platoon_sim.protocol.wire.keys import CONTRACT_VERSION, Keys
+from platoon_sim.protocol.wire.limits import RunLimits
+from platoon_sim.protocol.wire.messages import Control, Event, WorldSummary
+from platoon_sim.protocol.runtime.shell import settle_memory, watch_coordinator
+from platoon_sim.recorder.formats import live_view
+from platoon_sim.recorder.record.completeness import Completeness, missing_text
+from platoon_sim.recorder.formats.foxglove import DERIVED_FROM, FoxgloveDeriver, sim_ns
+from platoon_sim.recorder.formats.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
+from platoon_sim.recorder.record.writer import (COMPRESSIONS, LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA,
                                   REJECTED_SCHEMA, REJECTED_SUFFIX, RecordingWriter, SplitWriter, message_schema,
                                   schema_name)
-from recorder.replay_source import channel_matcher
+from platoon_sim.recorder.replay.source import channel_matcher
 
 STOP_GRACE = 0.5  # wall seconds to wait for stragglers after the world's summary and a `stop`
 STOP_WAIT = 5.0  # wall seconds to wait after a `stop` when the world's summary never comes
@@ -324,7 +324,7 @@ class RecorderProcess:
             self.writer = RecordingWriter(out, flush_interval=interval, compression=compression)
         self.view = None
         if live is not None:  # the live view shows exactly what is written (docs/recording.md, Foxglove)
-            from recorder.live_view import LiveView, Tee
+            from platoon_sim.recorder.formats.live_view import LiveView, Tee
             try:
                 self.view = LiveView(*live)
             except BaseException:
@@ -380,7 +380,7 @@ class RecorderProcess:
         except ValueError:
             cfg = None
         try:
-            from protocol.scenario import from_json
+            from platoon_sim.protocol.scenario.spec import from_json
             self.recorder.limits = RunLimits.from_scenario(from_json(data))
         except ValueError:  # not a scenario we can read: record without range checks
             pass
@@ -427,7 +427,7 @@ class RecorderProcess:
 
 def _expected_from_config(data: bytes) -> list[str]:
     """The processes of the run (to wait for their tokens); none if the config is unusable."""
-    from protocol.scenario import ScenarioError, expected_processes, from_json
+    from platoon_sim.protocol.scenario.spec import ScenarioError, expected_processes, from_json
     try:
         return expected_processes(from_json(data))
     except ScenarioError:

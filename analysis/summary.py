@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from protocol.messages import CameraPoses, Pose, Status, Truth
+from platoon_sim.protocol.wire.messages import CameraPoses, Pose, Status, Truth
 
 
 @dataclass

@@ -16,8 +16,8 @@ import threading
 import time
 from typing import Callable, Protocol
 
-from protocol.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread, zenoh_log_to_stdout
-from protocol.scenario import Scenario, ScenarioError, expected_processes, from_json
+from platoon_sim.protocol.runtime.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread, zenoh_log_to_stdout
+from platoon_sim.protocol.scenario.spec import Scenario, ScenarioError, expected_processes, from_json
 
 COORDINATOR_GRACE = 1.0  # s a missing coordinator token is tolerated (a blip is not a death)
 

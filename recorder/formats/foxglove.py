@@ -24,8 +24,8 @@ from typing import NamedTuple
 
 import msgspec
 
-from protocol.keys import Keys
-from protocol.messages import CameraPoses, Message, Pose, State, Truth
+from platoon_sim.protocol.wire.keys import Keys
+from platoon_sim.protocol.wire.messages import CameraPoses, Message, Pose, State, Truth
 
 WORLD_FRAME = "world"
 TOPIC_TF = "/foxglove/tf"

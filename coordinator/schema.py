@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import json
 
-from coordinator.errors import UserError
-from protocol.contract import DOC, find, message_schema, write_doc
-from protocol.keys import CHANNELS, CONTRACT_VERSION
+from platoon_sim.coordinator.errors import UserError
+from platoon_sim.protocol.wire.contract import DOC, find, message_schema, write_doc
+from platoon_sim.protocol.wire.keys import CHANNELS, CONTRACT_VERSION
 
 
 def run(args) -> int:

@@ -10,7 +10,7 @@ from typing import ClassVar
 
 import msgspec
 
-from protocol import ranges
+from platoon_sim.protocol.scenario import ranges
 
 
 class RobotParams(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):

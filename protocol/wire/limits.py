@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from protocol import messages as m
+from platoon_sim.protocol.wire import messages as m
 
 MAX_POSITION = 1e4  # m: a pose further than this from the origin is not a pose of this run
 MAX_WHEEL_ANGLE = 1e8  # rad: ~1e7 wheel turns

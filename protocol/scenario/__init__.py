@@ -1,0 +1,8 @@
+"""What a run is made of: read by the coordinator, sent to every process at start.
+
+- `spec`: the scenario schema (TOML sections as msgspec structs), loading and `--set`.
+- `params`: the paper's robot parameters and what follows from them (normal load, tau_max).
+- `ranges`: the physical range of every scenario value.
+- `faults`: the fault kinds a scenario can schedule.
+- `topology`: who follows whom (ring, chain).
+"""

@@ -1,0 +1,1 @@
+"""Reading: a recording's messages and metadata, damage found and repaired, `platoon info`."""
