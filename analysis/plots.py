@@ -1,6 +1,6 @@
 """The report's figures (matplotlib, Agg backend, one PNG per figure).
 
-`write_plots(data, out)` writes, from a `recorder.report.RunData`:
+`write_plots(data, out)` writes, from a `analysis.run_data.RunData`:
 
 - `fig5a_position.png`   encoder x against camera x (truth dashed) per robot, and the
                          distance between encoder and camera position over time (Fig. 5(a))
@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
-    from platoon_sim.analysis.report import RobotSeries, RunData
+    from platoon_sim.analysis.run_data import RobotSeries, RunData
 
 MAX_POINTS = 4000  # per line; longer series are decimated by a stride
 MAX_PANELS = 8  # robots shown in per-robot subplots
@@ -426,7 +426,7 @@ def mu_estimate(data: "RunData", out: Path) -> Path | None:
 def string_stability_plot(data: "RunData", out: Path) -> Path | None:
     """`string_stability.png`: max and RMS spacing error against robot index, and the
     amplification from each follower to the next (runs with more than three robots)."""
-    from platoon_sim.analysis.report import STRING_TOLERANCE, string_stability
+    from platoon_sim.analysis.stability import STRING_TOLERANCE, string_stability
 
     ss = string_stability(data.summary)
     if ss is None:

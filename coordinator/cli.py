@@ -9,7 +9,7 @@ import argparse
 import sys
 
 from platoon_sim.protocol.runtime.argtypes import bounded
-from platoon_sim.protocol.runtime.bus import BusOptionError, add_bus_args
+from platoon_sim.protocol.runtime.bus import add_bus_args
 
 EPILOG = """\
 examples:
@@ -23,7 +23,7 @@ examples:
 """
 
 
-from platoon_sim.coordinator.errors import UserError  # noqa: E402  (re-exported: `from coordinator.cli import UserError`)
+from platoon_sim.protocol.errors import PlatoonError  # noqa: E402
 
 
 class _Parser(argparse.ArgumentParser):
@@ -158,15 +158,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from platoon_sim.protocol.scenario.spec import ScenarioError
-
     argv = sys.argv[1:] if argv is None else argv
     fast = argv and argv[0] in PROCESS_ROLES and not any(a in ("-h", "--help") for a in argv)
     parser = _role_parser(argv[0]) if fast else build_parser()
     args = parser.parse_args(argv[1:] if fast else argv)
     try:
         code = args.func(args)
-    except (UserError, ScenarioError, BusOptionError, FileNotFoundError) as exc:
+    except PlatoonError as exc:
+        print(f"platoon {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except FileNotFoundError as exc:
         print(f"platoon {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # a path given that cannot be used (a file where a folder goes, ...)
@@ -177,11 +178,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
-    except Exception as exc:  # recorder errors etc. that carry a one-line user message
-        if type(exc).__name__ in ("RecordingError",):
-            print(f"platoon {args.command}: error: {exc}", file=sys.stderr)
-            return 2
-        raise
     return int(code or 0)
 
 

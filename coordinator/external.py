@@ -7,7 +7,7 @@ scenario's `sim.startup_timeout` (30 s by default), unless the scenario asks for
 """
 from __future__ import annotations
 
-from platoon_sim.coordinator.errors import UserError
+from platoon_sim.protocol.errors import UserError
 
 EXTERNAL_STARTUP_TIMEOUT = 600.0  # s: time for someone to start their robot by hand
 EXAMPLE = "examples/simple_robot.py"

@@ -14,7 +14,7 @@ from platoon_sim.protocol.runtime.bus import BusOptions, StopFlag, check_endpoin
 def run(args) -> int:
     for endpoint in args.listen or []:
         check_endpoint(endpoint, "--listen")
-    from platoon_sim.coordinator.errors import UserError
+    from platoon_sim.protocol.errors import UserError
 
     config_file = getattr(args, "zenoh_config", None)
     listen = args.listen or ["tcp/127.0.0.1:7447"]

@@ -255,7 +255,7 @@ def _secure(opts: BusOptions, sc, attach: bool):
     and applies the ACL (or, attached to someone else's router, a client with its own
     credential). Returns the set, and whether it is a fresh one to remove at the end."""
     from platoon_sim.coordinator import security
-    from platoon_sim.coordinator.errors import UserError
+    from platoon_sim.protocol.errors import UserError
 
     fresh = not opts.secure
     if fresh and attach:
@@ -338,7 +338,7 @@ def run(args) -> int:
     from rich.console import Console
 
     from platoon_sim.coordinator import external as external_mod
-    from platoon_sim.coordinator.errors import UserError
+    from platoon_sim.protocol.errors import UserError
     from platoon_sim.coordinator.launcher import Launcher
     from platoon_sim.coordinator.scenarios import load_scenario
 
@@ -468,7 +468,7 @@ def run(args) -> int:
 def _summary_from_file(coord, record_path: Path, console):
     """The results of the run as recorded (same code as `platoon report`)."""
     from platoon_sim.recorder.read.reader import RecordingError
-    from platoon_sim.analysis.report import load_run
+    from platoon_sim.analysis.run_data import load_run
 
     try:
         summary = load_run(record_path).summary
@@ -484,7 +484,7 @@ def _summary_from_file(coord, record_path: Path, console):
 
 def _completeness(record_path: Path) -> dict | None:
     """What the recorder found missing (metadata `completeness`), or None without it."""
-    from platoon_sim.recorder.record.completeness import from_metadata
+    from platoon_sim.recorder.completeness import from_metadata
     from platoon_sim.recorder.read.reader import RecordingError, read_metadata
 
     try:
@@ -536,7 +536,7 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
                       f"deadline ({100.0 * deadline_misses / max(1, ws.step * sc.robots.count):.1f} %; "
                       f"worst robot {worst + 1}: {ws.deadline_misses_by_robot[worst]})")
         if missing:
-            from platoon_sim.recorder.record.completeness import missing_text
+            from platoon_sim.recorder.completeness import missing_text
             out.print("[yellow]recording is missing messages[/]: " + missing_text(completeness), highlight=False)
         if record:
             out.print("recording: made by the attached recorder" if args.attach else f"recording: {record_path.resolve()}",

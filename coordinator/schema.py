@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 
-from platoon_sim.coordinator.errors import UserError
+from platoon_sim.protocol.errors import UserError
 from platoon_sim.protocol.wire.contract import DOC, find, message_schema, write_doc
 from platoon_sim.protocol.wire.keys import CHANNELS, CONTRACT_VERSION
 

@@ -21,20 +21,16 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from platoon_sim.coordinator.errors import UserError
+from platoon_sim.protocol.errors import UserError
 from platoon_sim.protocol.runtime.bus import check_namespace, data_path_settings, identity_of
 from platoon_sim.protocol.wire.keys import DEFAULT_NAMESPACE
+from platoon_sim.protocol.scenario.topology import neighbour_of
 
 SET_FILE = "set.json"
 PASSWORDS = "passwords.txt"
 ROUTER_CONFIG = "router.json5"
 TLS_DIR = "tls"
 SERVICES = ("coordinator", "world", "recorder", "observer")
-
-
-def _neighbour(topology: str, count: int, rid: int) -> int | None:
-    from platoon_sim.robot_agent.reference import neighbour_of
-    return neighbour_of(topology, count, rid)
 
 
 @dataclass(frozen=True)
@@ -66,7 +62,7 @@ def grants(robots: int, topology: str = "ring") -> dict[str, Grant]:
         "observer": Grant(subscribe=("**",), watch=("**",), query=("config",)),
     }
     for rid in range(1, robots + 1):
-        nid = _neighbour(topology, robots, rid)
+        nid = neighbour_of(topology, robots, rid)
         subscribe = (f"robot/{rid}/sensors", "sim/control") + ((f"robot/{nid}/state",) if nid else ())
         subscribe += ("robot/*/friction",)  # estimator.shared_map: every robot hears every robot's
         out[identity_of("robot", rid)] = Grant(

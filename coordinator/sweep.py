@@ -3,7 +3,7 @@
 No zenoh and no processes: the same cores stepped in one process, so a grid of dozens of
 runs takes seconds. Each row is the run's worst robot (largest encoder error, spacing RMS,
 sideways position at the end), the total slip time and, for more than three robots, the
-string stability numbers of `platoon report` (recorder.report.string_stability).
+string stability numbers of `platoon report` (analysis.stability.string_stability).
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def run(args) -> int:
     from rich.progress import track
     from rich.table import Table
 
-    from platoon_sim.analysis.report import string_stability
+    from platoon_sim.analysis.stability import string_stability
 
     grid = _grid(args.vary)
     scenarios = [load_scenario(args.scenario, list(args.overrides) + combo, args.seed) for combo in grid]

@@ -42,6 +42,7 @@ from platoon_sim.protocol.wire.messages import Pose
 from platoon_sim.protocol.scenario.spec import Scenario
 from platoon_sim.robot_agent.odometry import arc_step
 from platoon_sim.robot_agent.path import KAPPA_MIN_SPEED, Polyline, curvature
+from platoon_sim.protocol.scenario.topology import neighbour_of
 
 MAX_SUBSTEP = 0.002  # s, substep of the exact-arc integration of the reference
 
@@ -186,18 +187,6 @@ class ProfileClock:
     def tau_of(self, t: float) -> float:
         """Profile time of an earlier run time (linear back from now: for extrapolation)."""
         return self.tau - self.g * (self.t - t)
-
-
-def neighbour_of(topology: str, count: int, robot_id: int) -> int | None:
-    """Whose pose robot `robot_id` listens to: ring i-1 (leader: the tail N), chain i-1
-    (leader: nobody), a single robot: nobody."""
-    if not 1 <= robot_id <= count:
-        raise ValueError(f"robot id {robot_id} is not in 1..{count}")
-    if robot_id >= 2:
-        return robot_id - 1
-    if topology == "ring" and count >= 2:
-        return count
-    return None
 
 
 def along_heading(pose: tuple[float, float, float], dist: float) -> tuple[float, float, float]:

@@ -16,7 +16,7 @@ from platoon_sim.protocol.wire.contract import DOC, generated, render
 from platoon_sim.protocol.wire.keys import CHANNELS, CONTRACT_VERSION, Keys, channel_for
 from platoon_sim.protocol.wire.messages import Pose, State, Status
 from platoon_sim.recorder.read.reader import iter_messages, read_metadata
-from platoon_sim.analysis.report import load_run
+from platoon_sim.analysis.run_data import load_run
 from tests.conftest import ROOT, free_port, platoon_cmd, run_platoon
 
 V1_FILE = ROOT / "tests" / "data" / "v1-paper-platoon-1s.mcap"

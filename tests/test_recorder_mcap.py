@@ -25,7 +25,8 @@ from platoon_sim.protocol.wire.keys import MESSAGE_TYPES
 from platoon_sim.protocol.wire.messages import CameraPoses, CameraRobot, Control, Pose, RobotTruth, Truth, WheelTruth
 from platoon_sim.recorder.formats import foxglove
 from platoon_sim.recorder.read import reader
-from platoon_sim.recorder.record.writer import RecordingWriter, inline_json_schema
+from platoon_sim.recorder.record.writer import RecordingWriter
+from platoon_sim.recorder.channels import inline_json_schema
 from platoon_sim.recorder.record.process import Recorder
 
 KEYS = Keys("platoon")

@@ -10,7 +10,8 @@ import pytest
 
 from platoon_sim.recorder.replay import control as control
 from platoon_sim.recorder.replay.timeline import Timeline
-from platoon_sim.recorder.replay.source import END, LOOP_END, Item, ReadAhead, channel_matcher
+from platoon_sim.recorder.replay.source import END, LOOP_END, Item, ReadAhead
+from platoon_sim.recorder.channels import channel_matcher
 
 S = 1_000_000_000  # ns per s
 

@@ -13,8 +13,9 @@ from platoon_sim.coordinator.cli import main
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.wire.messages import CameraPoses, CameraRobot, Event, Pose, RobotTruth, Status, Truth, WheelTruth
 from platoon_sim.protocol.scenario.spec import from_dict, to_json
-from platoon_sim.analysis import report
-from platoon_sim.recorder.record.writer import RecordingWriter, message_schema, schema_name
+from platoon_sim.analysis import run_data
+from platoon_sim.recorder.record.writer import RecordingWriter
+from platoon_sim.recorder.channels import message_schema, schema_name
 
 NS = "lab"  # not the default namespace: the report must find it from the topics
 DT = 0.01
@@ -98,7 +99,7 @@ def expected_spacing_rms() -> float:
 # ---------------------------------------------------------------------------- load_run
 
 def test_load_run_series_and_summary(rec):
-    data = report.load_run(rec)
+    data = run_data.load_run(rec)
     assert data.namespace == NS and data.scenario_stored and data.scenario.name == "synthetic"
     s1, s2 = data.robots[1], data.robots[2]
     assert len(s2.t) == STEPS + 1 and len(s2.enc_t) == STEPS + 1 and len(s2.cam_t) == STEPS // 4 + 1
@@ -126,7 +127,7 @@ def test_load_run_series_and_summary(rec):
 
 
 def test_load_run_without_scenario_metadata(tmp_path):
-    data = report.load_run(make_recording(tmp_path / "bare.mcap", with_scenario=False))
+    data = run_data.load_run(make_recording(tmp_path / "bare.mcap", with_scenario=False))
     assert not data.scenario_stored and data.summary.n == 2
     assert data.summary.dt == pytest.approx(DT)
     assert data.summary.robots[2].slip_time == pytest.approx(10 * DT)
@@ -138,7 +139,7 @@ def test_load_run_on_a_cut_file(tmp_path):
     cut = tmp_path / "cut.mcap"
     raw = full.read_bytes()
     cut.write_bytes(raw[: len(raw) // 2])
-    data = report.load_run(cut)
+    data = run_data.load_run(cut)
     assert data.truncated and any("cut short" in n for n in data.notes)
     assert 0 < len(data.robots[1].t) < STEPS + 1
 
@@ -178,7 +179,7 @@ def test_table_time_is_the_time_of_its_positions(tmp_path, capsys):
     # as in a real run: no pose for the last truth step (t = 1.00), camera on a control step
     # every 4 steps, so the last instant with encoder and camera both is step 96
     rec = make_recording(tmp_path / "r.mcap", pose_steps=STEPS)
-    data = report.load_run(rec)
+    data = run_data.load_run(rec)
     assert data.summary.last_t == pytest.approx(1.0)
     assert data.summary.positions_t == pytest.approx(0.96)
     r2 = data.summary.robots[2]
@@ -199,7 +200,7 @@ def test_report_default_out_dir_and_no_plots(rec, capsys):
 def test_mu_plot_only_when_the_estimate_moves(tmp_path):
     from platoon_sim.analysis import plots
 
-    data = report.load_run(make_recording(tmp_path / "r.mcap"))
+    data = run_data.load_run(make_recording(tmp_path / "r.mcap"))
     data.robots[2].mu_estimate[:] = data.scenario.limiter.mu_nominal
     assert not plots.mu_moved(data)
     assert "mu_estimate.png" not in [p.name for p in plots.write_plots(data, tmp_path / "o")]
@@ -216,7 +217,7 @@ def test_fig5c_gives_overlapping_robots_a_panel_each(rec):
     1's. Their x positions are 0.5 m apart and stay in one panel."""
     from platoon_sim.analysis import plots
 
-    data = report.load_run(rec)
+    data = run_data.load_run(rec)
     fig = plots.positions_figure(data, "y", "Fig. 5(c)")
     assert [ax.get_title(loc="left") for ax in fig.axes] == ["robot 1", "robot 2"]
     for ax, colour in zip(fig.axes, (plots._colour(0), plots._colour(1))):
@@ -227,7 +228,7 @@ def test_fig5c_gives_overlapping_robots_a_panel_each(rec):
 def test_many_overlapping_robots_share_a_panel_with_a_marker_each(rec):
     from platoon_sim.analysis import plots
 
-    data = report.load_run(rec)
+    data = run_data.load_run(rec)
     data.robots = {rid: dataclasses.replace(data.robots[1 + rid % 2], id=rid) for rid in range(1, 7)}
     fig = plots.positions_figure(data, "y", "Fig. 5(c)")
     (ax,) = fig.axes
@@ -240,7 +241,7 @@ def test_mm_axes_have_no_offset_or_power_notation(rec, monkeypatch):
     1 mm of range."""
     from platoon_sim.analysis import plots
 
-    data = report.load_run(rec)
+    data = run_data.load_run(rec)
     for i, s in enumerate(data.robots.values()):
         s.enc_y = 1e-15 * np.sin(np.arange(len(s.enc_y)) + i)
         s.cam_y = 3e-15 * np.cos(np.arange(len(s.cam_y)))

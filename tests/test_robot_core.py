@@ -21,7 +21,8 @@ from platoon_sim.robot_agent.encoder import Encoder, counts_of
 from platoon_sim.robot_agent.limiter import TorqueLimiter
 from platoon_sim.robot_agent.odometry import Odometry, arc_step, wrap_angle
 from platoon_sim.robot_agent.reference import (PiecewiseLinear, ReferenceGenerator, VelocityProfile,
-                                   VirtualReference, neighbour_of)
+                                   VirtualReference)
+from platoon_sim.protocol.scenario.topology import neighbour_of
 
 P = RobotParams()
 CPR = P.encoder_cpr

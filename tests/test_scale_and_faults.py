@@ -83,7 +83,7 @@ def test_realtime_starts_its_clock_once_every_robot_answered_step_zero(tmp_path)
 def test_truncated_truth_counts_as_missing_in_the_completeness_report():
     from platoon_sim.protocol.wire.keys import Keys
     from platoon_sim.protocol.wire.messages import Truth, WorldSummary
-    from platoon_sim.recorder.record.completeness import Completeness, missing_text
+    from platoon_sim.recorder.completeness import Completeness, missing_text
 
     c = Completeness(Keys("ns"))
     for step in (0, 1, 2, 5):

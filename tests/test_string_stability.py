@@ -14,8 +14,9 @@ from platoon_sim.coordinator.cli import main
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.wire.messages import RobotTruth, Truth, WheelTruth
 from platoon_sim.protocol.scenario.spec import from_dict, to_json
-from platoon_sim.analysis import report
-from platoon_sim.recorder.record.writer import RecordingWriter, message_schema, schema_name
+from platoon_sim.analysis import run_data, stability
+from platoon_sim.recorder.record.writer import RecordingWriter
+from platoon_sim.recorder.channels import message_schema, schema_name
 from tests.runtime_helpers import Recorded, Run
 
 DT = 0.01
@@ -52,8 +53,8 @@ def make_string_recording(path: Path, steps: int = 200) -> Path:
 
 
 def test_string_numbers_on_known_errors(tmp_path, capsys):
-    data = report.load_run(make_string_recording(tmp_path / "s.mcap"))
-    ss = report.string_stability(data.summary)
+    data = run_data.load_run(make_string_recording(tmp_path / "s.mcap"))
+    ss = stability.string_stability(data.summary)
     assert ss.ids == [2, 3, 4, 5]
     # a sine sampled over whole periods: max = A, RMS = A / sqrt(2)
     assert ss.max_error == pytest.approx([amplitude(i) for i in ss.ids], rel=1e-3)
@@ -70,14 +71,14 @@ def test_string_numbers_on_known_errors(tmp_path, capsys):
 
 
 def test_no_string_section_for_three_robots(tmp_path):
-    data = report.load_run(make_string_recording(tmp_path / "s.mcap"))
+    data = run_data.load_run(make_string_recording(tmp_path / "s.mcap"))
     data.summary.n = 3
-    assert report.string_stability(data.summary) is None
+    assert stability.string_stability(data.summary) is None
 
 
 def test_quantisation_level_errors_read_as_no_growth():
     """Errors below 0.1 mm are compared as 0.1 mm: their ratios say nothing and read 1."""
-    assert report._ratio_list([2e-6, 5e-5, 3e-4]) == pytest.approx([1.0, 3.0])
+    assert stability._ratio_list([2e-6, 5e-5, 3e-4]) == pytest.approx([1.0, 3.0])
 
 
 @pytest.mark.integration

@@ -18,6 +18,7 @@ import zenoh
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.wire.keys import DEFAULT_NAMESPACE, Keys
 from platoon_sim.protocol.wire.messages import Event
+from platoon_sim.protocol.errors import PlatoonError
 
 ENV_CONNECT = "PLATOON_ZENOH_CONNECT"
 ENV_LISTEN = "PLATOON_ZENOH_LISTEN"
@@ -82,7 +83,7 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
                    help=f"key-expression namespace (env {ENV_NAMESPACE}; default {DEFAULT_NAMESPACE})")
 
 
-class BusOptionError(ValueError):
+class BusOptionError(PlatoonError, ValueError):
     """A zenoh option that cannot work (endpoint, namespace, mode, config file); the text names it."""
 
 

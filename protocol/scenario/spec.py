@@ -14,9 +14,10 @@ import msgspec
 
 from platoon_sim.protocol.scenario import ranges
 from platoon_sim.protocol.scenario.params import RobotParams
+from platoon_sim.protocol.errors import PlatoonError
 
 
-class ScenarioError(ValueError):
+class ScenarioError(PlatoonError, ValueError):
     """A scenario that cannot be used; the text says which key and why."""
 
 

@@ -20,7 +20,7 @@ import json
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.wire.keys import Keys
 from platoon_sim.recorder.formats.foxglove import DERIVED_FROM, FoxgloveDeriver
-from platoon_sim.recorder.record.writer import PERMISSIVE_SCHEMA, message_schema, schema_name
+from platoon_sim.recorder.channels import PERMISSIVE_SCHEMA, message_schema, schema_name
 
 DEFAULT_HOST = "127.0.0.1"
 

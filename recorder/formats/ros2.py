@@ -12,7 +12,7 @@ bag with a stock ROS 2 and nothing of ours:
 | `/robot_{id}/joint_states` | `sensor_msgs/msg/JointState` | the true wheel angles, rates and applied torques |
 
 Stamps and bag times are simulation time (the recording's `log_time`). The recording is
-read through `recorder.report.load_run`, the same per-robot series `platoon report` uses;
+read through `analysis.run_data.load_run`, the same per-robot series `platoon report` uses;
 the bag is written by `rosbags` (pure Python, no ROS installation).
 """
 from __future__ import annotations
@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
-    from platoon_sim.analysis.report import RunData
+    from platoon_sim.analysis.run_data import RunData
 
 DISTRO = "ROS2_JAZZY"  # message definitions (identical for these types since Humble) and hashes
 WORLD = "world"
@@ -150,7 +150,7 @@ def run(args) -> int:
     from rich.table import Table
 
     from platoon_sim.recorder.read.reader import RecordingError
-    from platoon_sim.analysis.report import load_run
+    from platoon_sim.analysis.run_data import load_run
 
     out = Path(args.ros2)
     if out.exists():

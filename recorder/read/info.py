@@ -17,9 +17,10 @@ from rich.markup import escape
 from rich.table import Table
 
 from platoon_sim.recorder.read import integrity as integrity_mod
-from platoon_sim.recorder.record.completeness import contract_version, from_metadata, missing_text
+from platoon_sim.recorder.completeness import contract_version, from_metadata, missing_text
 from platoon_sim.recorder.read.integrity import Integrity
-from platoon_sim.recorder.read.reader import RecordingError, RecordingSummary, is_internal, read_scenario, summary
+from platoon_sim.recorder.read.reader import RecordingError, RecordingSummary, read_scenario, summary
+from platoon_sim.recorder.channels import is_internal
 
 #: Scenario settings worth a line in `info`, as (section, key).
 KEY_SETTINGS = [

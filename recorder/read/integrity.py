@@ -36,7 +36,9 @@ from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Header, M
                           Schema)
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from platoon_sim.recorder.read.reader import MAGIC, RecordingError, _open, is_internal
+from platoon_sim.recorder.read.reader import RecordingError, open_recording
+
+from platoon_sim.recorder.channels import MAGIC, is_internal
 
 try:
     import zstandard
@@ -265,7 +267,7 @@ def _partial_chunk(content: bytes) -> list:
 
 def _records(path: Path, result: Integrity) -> Iterator[object]:
     """Every intact record (chunks broken up) in file order, filling `result` with damage."""
-    f = _open(path)
+    f = open_recording(path)
     try:
         size = path.stat().st_size
         if size <= len(MAGIC):
@@ -349,7 +351,7 @@ def _missing(steps: set[int]) -> tuple[int, int, list[tuple[int, int]]]:
 def check(path: str | Path, steps: bool = True) -> Integrity:
     """Integrity of the recording at `path` (RecordingError when it is not MCAP at all)."""
     p = Path(path)
-    _open(p).close()  # RecordingError for a missing / non-MCAP file
+    open_recording(p).close()  # RecordingError for a missing / non-MCAP file
     result = Integrity(path=p, size=p.stat().st_size)
     topics: dict[int, str] = {}
     seen: dict[str, set[int]] = {}
@@ -400,7 +402,7 @@ def recover(src: str | Path, dst: str | Path) -> Recovered:
     if src.resolve() == dst.resolve():
         raise RecordingError(f"{dst}: --recover needs a new file, not the damaged one itself")
     result = Integrity(path=src, size=src.stat().st_size)
-    _open(src).close()
+    open_recording(src).close()
     schemas: dict[int, Schema] = {}
     channel_map: dict[int, int] = {}
     schema_map: dict[int, int] = {0: 0}

@@ -6,7 +6,6 @@ read, and the cut is reported as `truncated`, never raised.
 """
 from __future__ import annotations
 
-import fnmatch
 import io
 import struct
 from dataclasses import dataclass, field
@@ -18,9 +17,9 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from platoon_sim.recorder.record.writer import LIVELINESS_SUFFIX, REJECTED_SUFFIX
+from platoon_sim.recorder.channels import LIVELINESS_SUFFIX, MAGIC, REJECTED_SUFFIX, topic_filter
+from platoon_sim.protocol.errors import PlatoonError
 
-MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 
 try:  # zstd errors surface as zstandard.ZstdError on a cut chunk
     import zstandard
@@ -34,7 +33,7 @@ _CUT_ERRORS = (McapError, struct.error, EOFError, ValueError, UnicodeDecodeError
                OverflowError, IndexError, KeyError) + _ZSTD_ERRORS
 
 
-class RecordingError(Exception):
+class RecordingError(PlatoonError):
     """A file that cannot be read as a recording; the text names the file and the problem."""
 
 
@@ -100,7 +99,7 @@ class RecordingSummary:
 
 # ---------------------------------------------------------------------------- opening
 
-def _open(path: str | Path) -> io.BufferedReader:
+def open_recording(path: str | Path) -> io.BufferedReader:
     p = Path(path)
     if not p.exists():
         raise RecordingError(f"{p}: no such file")
@@ -155,19 +154,6 @@ def _complete_summary(f):
         f.seek(0)
 
 
-def _topic_filter(topics: Iterable[str] | str | None):
-    if topics is None:
-        return None
-    pats = [topics] if isinstance(topics, str) else list(topics)
-    exact = {p for p in pats if not any(c in p for c in "*?[")}
-    globs = [p for p in pats if p not in exact]
-
-    def match(topic: str) -> bool:
-        return topic in exact or any(fnmatch.fnmatchcase(topic, g) for g in globs)
-
-    return match
-
-
 # ---------------------------------------------------------------------------- API
 
 def iter_messages(path: str | Path, topics: Iterable[str] | str | None = None
@@ -177,8 +163,8 @@ def iter_messages(path: str | Path, topics: Iterable[str] | str | None = None
     `topics`: exact topic names or fnmatch globs; None = all. A file cut short is read
     up to its last complete chunk.
     """
-    match = _topic_filter(topics)
-    f = _open(path)
+    match = topic_filter(topics)
+    f = open_recording(path)
     try:
         channels: dict[int, str] = {}
         for rec in _records(f):
@@ -196,7 +182,7 @@ def iter_messages(path: str | Path, topics: Iterable[str] | str | None = None
 
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     """All metadata records by name (a later record of the same name wins)."""
-    f = _open(path)
+    f = open_recording(path)
     try:
         out: dict[str, dict[str, str]] = {}
         summary = _complete_summary(f)
@@ -229,7 +215,7 @@ def read_scenario(path: str | Path) -> bytes | None:
 def summary(path: str | Path) -> RecordingSummary:
     """Channels (with schema and message count), time range, metadata, truncation."""
     p = Path(path)
-    f = _open(p)
+    f = open_recording(p)
     try:
         size = p.stat().st_size
         s = _complete_summary(f)
@@ -283,11 +269,3 @@ def summary(path: str | Path) -> RecordingSummary:
     finally:
         if not f.closed:
             f.close()
-
-
-def is_internal(topic: str) -> bool:
-    """Channels the recorder made itself (Foxglove views, `NS/_rejected`, `NS/_liveliness`)."""
-    if topic.startswith("/"):
-        return True
-    last = topic.rsplit("/", 1)[-1]
-    return last.startswith("_")

@@ -30,13 +30,12 @@ from platoon_sim.protocol.wire.limits import RunLimits
 from platoon_sim.protocol.wire.messages import Control, Event, WorldSummary
 from platoon_sim.protocol.runtime.shell import settle_memory, watch_coordinator
 from platoon_sim.recorder.formats import live_view
-from platoon_sim.recorder.record.completeness import Completeness, missing_text
+from platoon_sim.recorder.completeness import Completeness, missing_text
 from platoon_sim.recorder.formats.foxglove import DERIVED_FROM, FoxgloveDeriver, sim_ns
 from platoon_sim.recorder.formats.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
-from platoon_sim.recorder.record.writer import (COMPRESSIONS, LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA,
-                                  REJECTED_SCHEMA, REJECTED_SUFFIX, RecordingWriter, SplitWriter, message_schema,
-                                  schema_name)
-from platoon_sim.recorder.replay.source import channel_matcher
+from platoon_sim.recorder.channels import (LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA, REJECTED_SCHEMA,
+                                           REJECTED_SUFFIX, channel_matcher, message_schema, schema_name)
+from platoon_sim.recorder.record.writer import COMPRESSIONS, RecordingWriter, SplitWriter
 
 STOP_GRACE = 0.5  # wall seconds to wait for stragglers after the world's summary and a `stop`
 STOP_WAIT = 5.0  # wall seconds to wait after a `stop` when the world's summary never comes

@@ -10,14 +10,11 @@ Nothing here knows about zenoh; the recorder process feeds it.
 """
 from __future__ import annotations
 
-import copy
-import functools
 import json
 import struct
 import threading
 import zlib
 from pathlib import Path
-from typing import Any
 
 import lz4.frame
 import zstandard
@@ -28,7 +25,6 @@ from mcap.records import (ChunkIndex, DataEnd, Footer, Header, Metadata, Metadat
                           SummaryOffset)
 from mcap.writer import LIBRARY_IDENTIFIER, MCAP0_MAGIC, CompressionType
 
-from platoon_sim.protocol.wire import codec
 
 #: `--compression` names -> MCAP chunk compression.
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
@@ -49,92 +45,9 @@ def _compressor(compression: str):
     raise ValueError(f"unknown compression {compression!r} (one of {', '.join(COMPRESSIONS)})")
 
 
-#: Recorder-made channels live under the namespace with a leading underscore.
-REJECTED_SUFFIX = "_rejected"
-LIVELINESS_SUFFIX = "_liveliness"
-
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
 LIBRARY = f"platoon-sim recorder; {LIBRARY_IDENTIFIER}"
-
-#: Schema of the `NS/_rejected` channel: what arrived, where, and why it was refused.
-REJECTED_SCHEMA: dict = {
-    "title": "platoon.Rejected",
-    "description": "A message that arrived on the bus but failed validation against its type",
-    "type": "object",
-    "properties": {
-        "key": {"type": "string", "description": "key expression the message arrived on"},
-        "reason": {"type": "string", "description": "why it was rejected"},
-        "payload": {"type": "string", "description": "the raw payload, decoded as UTF-8 with replacement"},
-    },
-    "required": ["key", "reason", "payload"],
-}
-
-#: Schema of the `NS/_liveliness` channel: liveliness tokens appearing and disappearing.
-LIVELINESS_SCHEMA: dict = {
-    "title": "platoon.Liveliness",
-    "description": "A liveliness token under NS/alive/** appeared (alive=true) or disappeared",
-    "type": "object",
-    "properties": {
-        "t": {"type": "number", "description": "simulation time when the change was seen [s]"},
-        "key": {"type": "string", "description": "the token's key expression"},
-        "role": {"type": "string", "description": "world, robot, recorder, coordinator, ..."},
-        "id": {"type": "string", "description": "the id part of the key (robot id, or 0)"},
-        "alive": {"type": "boolean"},
-    },
-    "required": ["t", "key", "role", "id", "alive"],
-}
-
-#: Schema of a channel on a key without a known message type: any JSON.
-PERMISSIVE_SCHEMA: dict = {}
-
-
-def inline_json_schema(schema: dict) -> dict:
-    """Resolve local `#/$defs/...` references in place, so the top level is the object itself.
-
-    msgspec returns `{"$ref": "#/$defs/Pose", "$defs": {...}}`; viewers such as Foxglove
-    read a self-contained object schema more reliably. Recursive types are left as refs.
-    """
-    defs = schema.get("$defs", {})
-
-    def resolve(node: Any, stack: tuple[str, ...]) -> Any:
-        if isinstance(node, dict):
-            ref = node.get("$ref")
-            if isinstance(ref, str) and ref.startswith("#/$defs/"):
-                name = ref[len("#/$defs/"):]
-                if name in defs and name not in stack:
-                    merged = {k: v for k, v in node.items() if k != "$ref"}
-                    out = resolve(copy.deepcopy(defs[name]), stack + (name,))
-                    out.update(resolve(merged, stack))
-                    return out
-            return {k: resolve(v, stack) for k, v in node.items() if k != "$defs"}
-        if isinstance(node, list):
-            return [resolve(v, stack) for v in node]
-        return node
-
-    out = resolve({k: v for k, v in schema.items() if k != "$defs"}, ())
-    if _has_ref(out):  # a recursive type: keep the definitions the refs point to
-        out["$defs"] = defs
-    return out
-
-
-def _has_ref(node: Any) -> bool:
-    if isinstance(node, dict):
-        return "$ref" in node or any(_has_ref(v) for v in node.values())
-    if isinstance(node, list):
-        return any(_has_ref(v) for v in node)
-    return False
-
-
-@functools.lru_cache(maxsize=None)
-def message_schema(kind: type) -> dict:
-    """The JSON Schema of a wire message type (protocol.codec.schema), inlined. Cached: do not mutate."""
-    return inline_json_schema(codec.schema(kind))
-
-
-def schema_name(kind: type) -> str:
-    return f"platoon.{kind.__name__}"
-
 
 class _Channel:
     """A channel's id, its message count (= the next sequence number) and its entries in

@@ -35,8 +35,10 @@ from platoon_sim.recorder.read import integrity
 from platoon_sim.recorder.formats import live_view
 from platoon_sim.recorder.replay import control as control
 from platoon_sim.recorder.replay.timeline import Timeline
-from platoon_sim.recorder.read.reader import RecordingError, is_internal, iter_messages, summary
-from platoon_sim.recorder.replay.source import END, LOOP_END, ReadAhead, Source, channel_matcher, merged
+from platoon_sim.recorder.read.reader import RecordingError, iter_messages, summary
+from platoon_sim.recorder.channels import is_internal
+from platoon_sim.recorder.replay.source import END, LOOP_END, ReadAhead, Source, merged
+from platoon_sim.recorder.channels import channel_matcher
 
 
 def parse_rate(text: str) -> float:

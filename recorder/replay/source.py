@@ -13,11 +13,9 @@ log time, read ahead on a thread.
 """
 from __future__ import annotations
 
-import fnmatch
 import heapq
 import inspect
 import queue
-import re
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,27 +24,6 @@ from typing import Callable, Iterator
 from mcap.reader import SeekingReader
 
 from platoon_sim.recorder.read.reader import iter_messages
-
-
-def channel_matcher(include: list[str] | None, exclude: list[str] | None, regex: bool = False):
-    """match(topic, namespace) -> bool. Raises re.error for a bad regular expression."""
-    def compile_all(pats):
-        if not pats:
-            return []
-        if regex:
-            return [re.compile(p).fullmatch for p in pats]
-        return [lambda s, p=p: fnmatch.fnmatchcase(s, p) for p in pats]
-
-    inc, exc = compile_all(include), compile_all(exclude)
-
-    def hit(tests, topic: str, ns: str | None) -> bool:
-        rel = topic[len(ns) + 1:] if ns and topic.startswith(ns + "/") else None
-        return any(t(topic) or (rel is not None and t(rel)) for t in tests)
-
-    def match(topic: str, ns: str | None) -> bool:
-        return (not inc or hit(inc, topic, ns)) and not hit(exc, topic, ns)
-
-    return match
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,102 @@
+"""String stability: does the spacing error grow from one follower to the next?
+
+It reads only a `RunSummary` (per-follower max and RMS of the spacing error after the
+coordination start), so it works the same on a recording (`platoon report`) and on an
+in-process run (`platoon sweep`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from platoon_sim.analysis.summary import RunSummary
+
+
+STRING_MIN_ROBOTS = 4  # a string of followers worth the name: more than three robots
+STRING_TOLERANCE = 1.05  # amplification below this counts as not growing (noise, rounding)
+STRING_FLOOR = 1e-4  # m; errors are compared from this up (below it is odometry quantisation)
+
+
+@dataclass
+class StringStability:
+    """Spacing error against robot index, and its amplification from one follower to the next.
+
+    ids are the followers (2..N) in string order; amp_* hold, for ids[1:], the ratio of a
+    follower's error norm to its predecessor's (||e_i|| / ||e_{i-1}||, the classic string
+    stability measure: <= 1 everywhere means the errors do not grow down the string), each
+    norm taken as at least STRING_FLOOR (0.1 mm).
+    """
+
+    ids: list[int]
+    max_error: list[float]
+    rms_error: list[float]
+    amp_max: list[float]
+    amp_rms: list[float]
+
+    @property
+    def worst_amplification(self) -> tuple[float, int]:
+        """(largest RMS ratio, the follower where it happens)."""
+        if not self.amp_rms:
+            return math.nan, 0
+        i = int(np.nanargmax(self.amp_rms))
+        return self.amp_rms[i], self.ids[i + 1]
+
+    @property
+    def mean_amplification(self) -> float:
+        """Geometric mean of the RMS ratios: (||e_N|| / ||e_2||)^(1 / (N - 2))."""
+        if len(self.ids) < 2:
+            return math.nan
+        first, last = max(self.rms_error[0], STRING_FLOOR), max(self.rms_error[-1], STRING_FLOOR)
+        return (last / first) ** (1.0 / (len(self.ids) - 1))
+
+    @property
+    def grows(self) -> bool:
+        return any(a > STRING_TOLERANCE for a in self.amp_rms)
+
+
+def _ratio_list(values: list[float]) -> list[float]:
+    """Consecutive ratios, each norm taken as at least STRING_FLOOR: the ratio of two errors
+    at the level of a count's quantisation says nothing (it reads 1)."""
+    v = [max(x, STRING_FLOOR) for x in values]
+    return [b / a for a, b in zip(v, v[1:])]
+
+
+def string_stability(summary: RunSummary) -> StringStability | None:
+    """String-stability numbers of a run with more than three robots (None otherwise, or when
+    no follower has spacing samples)."""
+    if summary.n < STRING_MIN_ROBOTS:
+        return None
+    followers = [r for rid, r in sorted(summary.robots.items()) if rid >= 2 and r.spacing_n]
+    if len(followers) < 2:
+        return None
+    mx = [r.spacing_max for r in followers]
+    rms = [r.spacing_rms for r in followers]
+    return StringStability([r.id for r in followers], mx, rms, _ratio_list(mx), _ratio_list(rms))
+
+
+def string_table(ss: StringStability, title: str):
+    """Per follower: max and RMS spacing error and the amplification from its predecessor."""
+    from rich.table import Table
+
+    t = Table(title=title)
+    for col in ("robot", "max |error| [mm]", "RMS [mm]", "max / predecessor", "RMS / predecessor"):
+        t.add_column(col, justify="right")
+    for i, rid in enumerate(ss.ids):
+        amp_m = "-" if i == 0 else f"{ss.amp_max[i - 1]:.2f}"
+        amp_r = "-" if i == 0 else f"{ss.amp_rms[i - 1]:.2f}"
+        t.add_row(str(rid), f"{1000 * ss.max_error[i]:.2f}", f"{1000 * ss.rms_error[i]:.2f}", amp_m, amp_r)
+    return t
+
+
+def string_verdict(ss: StringStability) -> str:
+    worst, at = ss.worst_amplification
+    mean = ss.mean_amplification
+    if ss.grows:
+        return (f"string stability: the spacing error grows down the string (RMS x{worst:.2f} at robot {at}; "
+                f"x{mean:.2f} per robot on average from robot {ss.ids[0]} to {ss.ids[-1]})")
+    return (f"string stability: the spacing error does not grow down the string (largest RMS ratio "
+            f"x{worst:.2f} at robot {at}; x{mean:.2f} per robot on average)")
+
+
