@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from platoon_sim.protocol.wire.keys import Keys  # noqa: E402
 from platoon_sim.protocol.wire.limits import RunLimits  # noqa: E402
 from platoon_sim.protocol.scenario.spec import from_json  # noqa: E402
+from platoon_sim.recorder.channels import is_internal
 from platoon_sim.recorder.read import reader  # noqa: E402
 from platoon_sim.recorder.record.writer import RecordingWriter  # noqa: E402
 from platoon_sim.recorder.record.process import Recorder  # noqa: E402
@@ -36,7 +37,7 @@ def load(path: Path) -> tuple[list[tuple[str, bytes, int]], str, RunLimits | Non
     s = reader.summary(path)
     ns = s.namespace or "platoon"
     msgs = [(topic, data, pub) for topic, _, pub, data in reader.iter_messages(path)
-            if not reader.is_internal(topic) and not topic.startswith(f"{ns}/events/recorder/")]
+            if not is_internal(topic) and not topic.startswith(f"{ns}/events/recorder/")]
     scenario = reader.read_scenario(path)
     limits = RunLimits.from_scenario(from_json(scenario)) if scenario is not None else None
     return msgs, ns, limits

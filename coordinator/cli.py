@@ -1,15 +1,15 @@
 """The `platoon` command: one entry point, a sub-command per job.
 
-Imports are done inside each sub-command so that `platoon --help` and the process
-sub-commands start fast and pull in only what they use.
+`COMMANDS` is the table of sub-commands; each module there owns its flags
+(`add_arguments`) and its work (`run`), and is imported only when it runs, so `platoon --help`
+and the process sub-commands start fast and pull in only what they use.
 """
 from __future__ import annotations
 
 import argparse
 import sys
 
-from platoon_sim.protocol.runtime.argtypes import bounded
-from platoon_sim.protocol.runtime.bus import add_bus_args
+from platoon_sim.protocol.errors import PlatoonError
 
 EPILOG = """\
 examples:
@@ -23,9 +23,6 @@ examples:
 """
 
 
-from platoon_sim.protocol.errors import PlatoonError  # noqa: E402
-
-
 class _Parser(argparse.ArgumentParser):
     """Argument errors in one line naming the flag (exit 2), not the usage block."""
 
@@ -33,135 +30,57 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _set_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scenario value, e.g. --set limiter.safety=0.8 (repeatable; "
-                        "values are TOML: numbers, true/false, [arrays], \"strings\")")
+#: every sub-command: name -> (module with `add_arguments(parser)` and `run(args) -> int`, help).
+#: A module is imported only when its command runs, so a robot or the world does not import
+#: the recorder, rich or mcap just to read its flags (tests/test_startup_imports.py).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("coordinator.run", "run a scenario: world, recorder and one process per robot"),
+    "sweep": ("coordinator.sweep", "run a scenario in-process (no zenoh) over a grid of values, fast"),
+    "world": ("world.process", "the world process (true dynamics and camera); started by `run`"),
+    "robot": ("robot_agent.process", "one robot's process (encoders, odometry, controller, limiter)"),
+    "record": ("recorder.record.process", "record everything on the bus to an MCAP file"),
+    "replay": ("recorder.replay.command", "republish a recording on zenoh with its original timing"),
+    "info": ("recorder.read.info", "duration, channels, counts and scenario of a recording"),
+    "export": ("recorder.formats.ros2", "a recording for other tools: --ros2 DIR writes a ROS 2 bag"),
+    "report": ("analysis.report", "the paper's table and Fig. 5-style plots from a recording"),
+    "compare": ("analysis.compare", "two recordings side by side (e.g. limited against unlimited)"),
+    "params": ("coordinator.params", "robot parameters and what follows from them (tau_max, ...)"),
+    "router": ("coordinator.router", "a zenoh router for machines without zenohd (stand-in for docker's)"),
+    "secure": ("coordinator.security", "credentials and access control for runs across hosts (docs/runtime.md)"),
+    "schema": ("coordinator.schema", "the wire contract: its channels, or one message's JSON Schema"),
+    "scenarios": ("coordinator.scenarios", "list the bundled scenarios"),
+}
 
 
-#: sub-commands started once per process of a run: their parser is built alone, so a
-#: robot or the world does not import the recorder, rich or mcap just to read its flags
-PROCESS_ROLES = ("world", "robot")
+def _command(name: str):
+    import importlib
+
+    return importlib.import_module(f"platoon_sim.{COMMANDS[name][0]}")
 
 
-ROBOT_ID = bounded(int, 1, 10000, "a robot id")
-
-
-def _role_parser(role: str) -> argparse.ArgumentParser:
-    parser = _Parser(prog=f"platoon {role}")
-    if role == "robot":
-        parser.add_argument("--id", type=ROBOT_ID, required=True, help="robot id, 1 (leader) to N")
-        parser.set_defaults(func=lambda a: __import__("platoon_sim.robot_agent.process", fromlist=["run"]).run(a))
-    else:
-        parser.set_defaults(func=lambda a: __import__("platoon_sim.world.process", fromlist=["run"]).run(a))
-    add_bus_args(parser)
-    parser.set_defaults(command=role)
-    return parser
-
-
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(load: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
+    """The `platoon` parser with the flags of the commands in `load` (None: all of them);
+    the others are listed with their help only."""
     parser = _Parser(
         prog="platoon", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
         description="Distributed simulator of differential-drive robots with wheel slip, in a platoon.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-
-    from platoon_sim.coordinator import run as run_mod
-    p = sub.add_parser("run", help="run a scenario: world, recorder and one process per robot",
-                       description=run_mod.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", help="a bundled scenario name (see `platoon scenarios`) or a TOML file")
-    _set_args(p)
-    run_mod.add_arguments(p)
-    add_bus_args(p)
-    p.set_defaults(func=run_mod.run)
-
-    p = sub.add_parser("sweep", help="run a scenario in-process (no zenoh) over a grid of values, fast")
-    p.add_argument("scenario")
-    _set_args(p)
-    p.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...",
-                   help="a value list to sweep (repeatable: the grid is the product)")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--json", action="store_true", help="one JSON object per run instead of a table")
-    p.set_defaults(func=lambda a: __import__("platoon_sim.coordinator.sweep", fromlist=["run"]).run(a))
-
-    p = sub.add_parser("world", help="the world process (true dynamics and camera); started by `run`")
-    add_bus_args(p)
-    p.set_defaults(func=lambda a: __import__("platoon_sim.world.process", fromlist=["run"]).run(a))
-
-    p = sub.add_parser("robot", help="one robot's process (encoders, odometry, controller, limiter)")
-    p.add_argument("--id", type=ROBOT_ID, required=True, help="robot id, 1 (leader) to N")
-    add_bus_args(p)
-    p.set_defaults(func=lambda a: __import__("platoon_sim.robot_agent.process", fromlist=["run"]).run(a))
-
-    from platoon_sim.recorder.record import process as rec_mod
-    p = sub.add_parser("record", help="record everything on the bus to an MCAP file")
-    rec_mod.add_arguments(p)
-    add_bus_args(p)
-    p.set_defaults(func=rec_mod.run)
-
-    from platoon_sim.recorder.replay import command as replay_mod
-    p = sub.add_parser("replay", help="republish a recording on zenoh with its original timing")
-    add_bus_args(p)  # first: replay's add_arguments then makes --namespace default to the file's
-    replay_mod.add_arguments(p)
-    p.set_defaults(func=replay_mod.run)
-
-    from platoon_sim.recorder.read import info as info_mod
-    p = sub.add_parser("info", help="duration, channels, counts and scenario of a recording")
-    info_mod.add_arguments(p)
-    p.set_defaults(func=info_mod.run)
-
-    from platoon_sim.recorder.formats import ros2 as ros2_export  # rosbags is imported only when the command runs
-    p = sub.add_parser("export", help="a recording for other tools: --ros2 DIR writes a ROS 2 bag")
-    ros2_export.add_arguments(p)
-    p.set_defaults(func=ros2_export.run)
-
-    p = sub.add_parser("report", help="the paper's table and Fig. 5-style plots from a recording")
-    p.add_argument("file", help="an MCAP recording")
-    p.add_argument("--out", default=None, help="folder for the PNG plots (default: next to the file)")
-    p.add_argument("--no-plots", action="store_true", help="tables only")
-    p.set_defaults(func=lambda a: __import__("platoon_sim.analysis.report", fromlist=["run"]).run(a))
-
-    p = sub.add_parser("compare", help="two recordings side by side (e.g. limited against unlimited)")
-    p.add_argument("a")
-    p.add_argument("b")
-    p.set_defaults(func=lambda a: __import__("platoon_sim.analysis.report", fromlist=["run_compare"]).run_compare(a))
-
-    p = sub.add_parser("params", help="robot parameters and what follows from them (tau_max, ...)")
-    p.add_argument("scenario", nargs="?", default=None, help="take the parameters from this scenario")
-    _set_args(p)
-    p.add_argument("--json", action="store_true", help="machine-readable output")
-    p.set_defaults(func=lambda a: __import__("platoon_sim.coordinator.params", fromlist=["run"]).run(a))
-
-    p = sub.add_parser("router", help="a zenoh router for machines without zenohd (stand-in for docker's)")
-    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
-    p.add_argument("--zenoh-config", default=None, metavar="FILE",
-                   help="a zenoh JSON5 config, e.g. a security set's router.json5 (passwords and ACL)")
-    p.set_defaults(func=lambda a: __import__("platoon_sim.coordinator.router", fromlist=["run"]).run(a))
-
-    from platoon_sim.coordinator import security as security_mod
-    p = sub.add_parser("secure", help="credentials and access control for runs across hosts (docs/runtime.md)")
-    security_mod.add_arguments(p)
-    p.set_defaults(func=security_mod.run)
-
-    p = sub.add_parser("schema", help="the wire contract: its channels, or one message's JSON Schema",
-                       description="Without KEY: every channel of the contract (docs/contract.md). With KEY "
-                                   "(a pattern like robot/{id}/state, or a key like platoon/robot/2/state): "
-                                   "the JSON Schema of its message.")
-    p.add_argument("key", nargs="?", default=None)
-    p.add_argument("--write-doc", action="store_true", help="regenerate docs/contract.md from the code")
-    p.set_defaults(func=lambda a: __import__("platoon_sim.coordinator.schema", fromlist=["run"]).run(a))
-
-    p = sub.add_parser("scenarios", help="list the bundled scenarios")
-    p.set_defaults(func=lambda a: __import__("platoon_sim.coordinator.scenarios", fromlist=["list_cmd"]).list_cmd(a))
+    for name, (_, help_) in COMMANDS.items():
+        if load is not None and name not in load:
+            sub.add_parser(name, help=help_, add_help=False)
+            continue
+        module = _command(name)
+        p = sub.add_parser(name, help=help_, description=getattr(module, "DESCRIPTION", help_),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(p)
+        p.set_defaults(func=module.run)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    fast = argv and argv[0] in PROCESS_ROLES and not any(a in ("-h", "--help") for a in argv)
-    parser = _role_parser(argv[0]) if fast else build_parser()
-    args = parser.parse_args(argv[1:] if fast else argv)
+    args = build_parser(load=tuple(argv[:1])).parse_args(argv)
     try:
         code = args.func(args)
     except PlatoonError as exc:

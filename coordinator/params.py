@@ -7,6 +7,13 @@ import msgspec
 
 from platoon_sim.protocol.scenario.params import derived
 from platoon_sim.protocol.scenario.spec import apply_overrides, from_dict
+from platoon_sim.protocol.runtime.argtypes import add_set_argument
+
+
+def add_arguments(p) -> None:
+    p.add_argument("scenario", nargs="?", default=None, help="take the parameters from this scenario")
+    add_set_argument(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
 
 
 def run(args) -> int:

@@ -11,6 +11,13 @@ import zenoh
 from platoon_sim.protocol.runtime.bus import BusOptions, StopFlag, check_endpoint, zenoh_log_to_stdout
 
 
+def add_arguments(p) -> None:
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="a zenoh JSON5 config, e.g. a security set's router.json5 (passwords and ACL)")
+
+
 def run(args) -> int:
     for endpoint in args.listen or []:
         check_endpoint(endpoint, "--listen")

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import zenoh
 
-from platoon_sim.protocol.runtime.argtypes import folder, out_file
+from platoon_sim.protocol.runtime.argtypes import add_set_argument, folder, out_file
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.scenario import spec as scenario_mod
-from platoon_sim.protocol.runtime.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
+from platoon_sim.protocol.runtime.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag, add_bus_args
 from platoon_sim.protocol.scenario.faults import FaultSchedule
 from platoon_sim.protocol.wire.limits import RunLimits
 from platoon_sim.protocol.wire.messages import WORLD_EVENT_KINDS, CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
@@ -44,7 +44,12 @@ def _foxglove_address(text: str) -> str:
     return text
 
 
+DESCRIPTION = __doc__
+
+
 def add_arguments(p) -> None:
+    p.add_argument("scenario", help="a bundled scenario name (see `platoon scenarios`) or a TOML file")
+    add_set_argument(p)
     p.add_argument("--seed", type=int, default=None, help="random seed (surface texture, camera noise)")
     p.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
                    help="lockstep (default, deterministic) or realtime (paced by the wall clock from step 1, "
@@ -68,6 +73,7 @@ def add_arguments(p) -> None:
                         "and what --secure does; docs/runtime.md)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
+    add_bus_args(p)
 
 
 class Coordinator:

@@ -32,7 +32,11 @@ def load_scenario(name_or_path: str, overrides=(), seed: int | None = None) -> S
     return load(resolve(name_or_path), overrides, seed)
 
 
-def list_cmd(args) -> int:
+def add_arguments(p) -> None:
+    """No flags: it lists what is bundled."""
+
+
+def run(args) -> int:
     from rich.console import Console
     from rich.table import Table
 

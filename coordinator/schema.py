@@ -8,6 +8,16 @@ from platoon_sim.protocol.wire.contract import DOC, find, message_schema, write_
 from platoon_sim.protocol.wire.keys import CHANNELS, CONTRACT_VERSION
 
 
+DESCRIPTION = ("Without KEY: every channel of the contract (docs/contract.md). With KEY "
+               "(a pattern like robot/{id}/state, or a key like platoon/robot/2/state): "
+               "the JSON Schema of its message.")
+
+
+def add_arguments(p) -> None:
+    p.add_argument("key", nargs="?", default=None)
+    p.add_argument("--write-doc", action="store_true", help="regenerate docs/contract.md from the code")
+
+
 def run(args) -> int:
     """`platoon schema [KEY]`: the JSON Schema of one channel's message, or the channel list."""
     if args.write_doc:

@@ -14,6 +14,7 @@ import math
 from platoon_sim.coordinator.inprocess import run_inprocess
 from platoon_sim.coordinator.scenarios import load_scenario
 from platoon_sim.protocol.scenario.spec import ScenarioError
+from platoon_sim.protocol.runtime.argtypes import add_set_argument
 
 
 def _grid(vary: list[str]) -> list[list[str]]:
@@ -81,3 +82,12 @@ def run(args) -> int:
         table.add_row(*cells)
     Console(width=None if Console().is_terminal else 170).print(table)
     return 0
+
+
+def add_arguments(p) -> None:
+    p.add_argument("scenario")
+    add_set_argument(p)
+    p.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="a value list to sweep (repeatable: the grid is the product)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--json", action="store_true", help="one JSON object per run instead of a table")

@@ -23,6 +23,8 @@ from platoon_sim.protocol.wire.messages import CameraFix, CameraPoses, CameraRob
 from platoon_sim.protocol.scenario.spec import Scenario
 from platoon_sim.protocol.runtime.shell import run_process
 from platoon_sim.robot_agent.core import RobotCore
+from platoon_sim.protocol.runtime.bus import add_bus_args
+from platoon_sim.protocol.runtime.argtypes import bounded
 
 NEIGHBOUR_POLL = 0.0002  # s between looks for a neighbour's state that sensors wait for
 REHEARSAL_STEPS = 30  # throwaway steps before the run (RobotProcess.rehearse)
@@ -261,3 +263,11 @@ class RobotProcess:
 def run(args) -> int:
     return run_process(args, "robot", args.id,
                        lambda node, sc, stop: RobotProcess(node, sc, args.id, stop))
+
+
+ROBOT_ID = bounded(int, 1, 10000, "a robot id")
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--id", type=ROBOT_ID, required=True, help="robot id, 1 (leader) to N")
+    add_bus_args(p)

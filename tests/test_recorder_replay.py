@@ -15,6 +15,7 @@ except ImportError:
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.wire.keys import Keys
 from platoon_sim.protocol.wire.messages import Clock, Control, Pose, RobotTruth, Truth
+from platoon_sim.recorder.channels import is_internal
 from platoon_sim.recorder.read import reader
 from platoon_sim.recorder.record.writer import RecordingWriter
 from platoon_sim.recorder.record.process import Recorder
@@ -87,7 +88,7 @@ def replay(listener, recording, *args):
 
 
 def test_replay_same_messages_same_order(listener, recording):
-    expected = [(t, d) for t, _, _, d in reader.iter_messages(recording) if not reader.is_internal(t)]
+    expected = [(t, d) for t, _, _, d in reader.iter_messages(recording) if not is_internal(t)]
     assert len(expected) == 30 * 4 + 1
     r = replay(listener, recording, "--rate", "max")
     assert r.returncode == 0, r.stderr

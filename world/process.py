@@ -24,6 +24,7 @@ from platoon_sim.world.camera import Camera
 from platoon_sim.world.motor import failed_robot_torques
 from platoon_sim.world.dynamics import WorldCore
 from platoon_sim.world.truth import camera_message, truth_message
+from platoon_sim.protocol.runtime.bus import add_bus_args
 
 TOKEN_GRACE = 0.3  # s between a robot's token going and the robot being failed
 STATE_QUEUE_PER_ROBOT = 64  # real time: states queued per robot between two ticks before the oldest drop
@@ -314,3 +315,7 @@ class WorldProcess:
 
 def run(args) -> int:
     return run_process(args, "world", 0, WorldProcess)
+
+
+def add_arguments(p) -> None:
+    add_bus_args(p)

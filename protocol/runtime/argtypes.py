@@ -41,3 +41,10 @@ def out_file(text: str) -> str:
         raise argparse.ArgumentTypeError(f"`{text}` is a folder, not a file name")
     folder(str(path.parent))
     return text
+
+
+def add_set_argument(p) -> None:
+    """`--set KEY=VALUE`, the scenario override every scenario-taking command has."""
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value, e.g. --set limiter.safety=0.8 (repeatable; "
+                        "values are TOML: numbers, true/false, [arrays], \"strings\")")

@@ -63,8 +63,9 @@ def _split_env(name: str) -> list[str]:
     return [part.strip() for part in os.environ.get(name, "").split(",") if part.strip()]
 
 
-def add_bus_args(parser: argparse.ArgumentParser) -> None:
-    """The zenoh options every process takes."""
+def add_bus_args(parser: argparse.ArgumentParser, namespace_help: str | None = None) -> None:
+    """The zenoh options every process takes. With `namespace_help`, --namespace has no
+    default of its own (a replay then uses each recording's namespace)."""
     g = parser.add_argument_group("zenoh")
     g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help=f"zenoh endpoint to connect to (repeatable; env {ENV_CONNECT}, comma-separated)")
@@ -79,8 +80,11 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
                    help=f"join with this process's own credential from the security set DIR (made by "
                         f"`platoon secure init`; env {ENV_SECURE}); implies client mode. `platoon run "
                         f"--secure` without DIR makes a fresh set for that run alone (docs/runtime.md, Security)")
-    g.add_argument("--namespace", default=os.environ.get(ENV_NAMESPACE, DEFAULT_NAMESPACE),
-                   help=f"key-expression namespace (env {ENV_NAMESPACE}; default {DEFAULT_NAMESPACE})")
+    if namespace_help:
+        g.add_argument("--namespace", default=os.environ.get(ENV_NAMESPACE) or None, help=namespace_help)
+    else:
+        g.add_argument("--namespace", default=os.environ.get(ENV_NAMESPACE, DEFAULT_NAMESPACE),
+                       help=f"key-expression namespace (env {ENV_NAMESPACE}; default {DEFAULT_NAMESPACE})")
 
 
 class BusOptionError(PlatoonError, ValueError):

@@ -24,7 +24,8 @@ from pathlib import Path
 import msgspec
 
 from platoon_sim.protocol.wire import codec
-from platoon_sim.protocol.runtime.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread, zenoh_log_to_stdout
+from platoon_sim.protocol.runtime.bus import (BusOptions, Node, StopFlag, add_bus_args, use_one_zenoh_thread,
+                                              zenoh_log_to_stdout)
 from platoon_sim.protocol.wire.keys import CONTRACT_VERSION, Keys
 from platoon_sim.protocol.wire.limits import RunLimits
 from platoon_sim.protocol.wire.messages import Control, Event, WorldSummary
@@ -446,7 +447,8 @@ def _positive_float(flag: str):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags of `platoon record` (the zenoh options are added by the CLI)."""
+    """Flags of `platoon record`, the zenoh options among them."""
+    add_bus_args(parser)
     parser.add_argument("--out", "-o", required=True, metavar="FILE", help="MCAP file to write")
     parser.add_argument("--no-config", action="store_true",
                         help="do not ask the coordinator for the scenario (record without it)")

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import queue
 import re
 import sys
@@ -29,7 +28,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from platoon_sim.protocol.runtime.argtypes import bounded
 from platoon_sim.protocol.wire import codec
-from platoon_sim.protocol.runtime.bus import ENV_NAMESPACE, BusOptions, Node, StopFlag
+from platoon_sim.protocol.runtime.bus import ENV_NAMESPACE, BusOptions, Node, StopFlag, add_bus_args
 from platoon_sim.protocol.wire.messages import Clock
 from platoon_sim.recorder.read import integrity
 from platoon_sim.recorder.formats import live_view
@@ -70,10 +69,10 @@ def _positive(what: str, allow_zero: bool):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags of `platoon replay`. `--namespace` is the zenoh option of protocol.bus.add_bus_args.
-
-    Without --namespace (or PLATOON_NAMESPACE) each recording's own namespace is used.
-    """
+    """Flags of `platoon replay`. Without --namespace (or PLATOON_NAMESPACE) each recording's
+    own namespace is used."""
+    add_bus_args(parser, namespace_help="publish under this namespace instead of the recording's own "
+                                        f"(env {ENV_NAMESPACE}; default: the recording's namespace)")
     parser.add_argument("files", nargs="+", metavar="FILE",
                         help="MCAP recording(s); several are merged by log time")
     parser.add_argument("--rate", type=parse_rate, default=1.0, metavar="R",
@@ -102,16 +101,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds to wait for a subscriber to appear before starting (default 1)")
     live_view.add_argument(parser)
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary line")
-    ns = parser._option_string_actions.get("--namespace")  # from add_bus_args
-    if ns is not None:
-        ns.default = os.environ.get(ENV_NAMESPACE) or None
-        ns.help = ("publish under this namespace instead of the recording's own "
-                   f"(env {ENV_NAMESPACE}; default: the recording's namespace)")
 
 
 def _requested_namespace(args: argparse.Namespace) -> str | None:
     """The namespace asked for with --namespace / PLATOON_NAMESPACE, None when not asked
-    (add_arguments, called after add_bus_args, makes the option's default None)."""
+    (the option has no default of its own here)."""
     return getattr(args, "namespace", None) or None
 
 
@@ -361,13 +355,13 @@ def run(args: argparse.Namespace) -> int:
             progress=lambda log, n: progress.update(task, completed=min(span, max(0.0, (log - first) / 1e9)),
                                                     sent=n))
 
-        def on_control(sample: zenoh.Sample) -> None:
+        def on_control(data: bytes, key: str) -> None:
             try:
-                player.command(control.parse(sample.payload.to_bytes()))
+                player.command(control.parse(data))
             except ValueError as exc:
-                print(f"warning: ignored a command on {sample.key_expr}: {exc}", file=sys.stderr)
+                print(f"warning: ignored a command on {key}: {exc}", file=sys.stderr)
 
-        node._declared.append(node.session.declare_subscriber(control.control_key(ctl_ns), on_control))
+        node.subscribe(control.control_key(ctl_ns), None, on_control, raw=True, direct=False)
         node.announce()  # NS/alive/replay/0: the control key is listened to from now on
         if control.Keyboard.available():
             keyboard = control.Keyboard(player.command)
