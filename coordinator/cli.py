@@ -32,7 +32,7 @@ class _Parser(argparse.ArgumentParser):
 
 #: every sub-command: name -> (module with `add_arguments(parser)` and `run(args) -> int`, help).
 #: A module is imported only when its command runs, so a robot or the world does not import
-#: the recorder, rich or mcap just to read its flags (tests/test_startup_imports.py).
+#: the recorder, rich or mcap just to read its flags (tests/coordinator/test_startup_imports.py).
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("coordinator.run", "run a scenario: world, recorder and one process per robot"),
     "sweep": ("coordinator.sweep", "run a scenario in-process (no zenoh) over a grid of values, fast"),

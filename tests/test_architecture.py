@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import ROOT
+from tests.helpers.processes import ROOT
 
 NS = "platoon_sim"
 TOPS = ("protocol", "world", "robot_agent", "coordinator", "recorder", "analysis", "scenarios")

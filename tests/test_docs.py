@@ -8,7 +8,7 @@ import pytest
 
 from platoon_sim.protocol.scenario import ranges
 from platoon_sim.protocol.scenario.spec import Fault, Patch, Scenario
-from tests.conftest import ROOT
+from tests.helpers.processes import ROOT
 
 DOC = ROOT / "docs" / "scenarios.md"
 

@@ -1,0 +1,117 @@
+"""A plain (non-editable) install works from any directory: the wheel carries the code,
+the bundled scenarios and the licence, and `platoon run` writes where it says it does.
+
+The wheel is built from this checkout, installed with its declared dependencies into a
+fresh venv (offline, from tests/wheelhouse.py), and the installed `platoon` is run from
+a temporary directory that has nothing of the repository in it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from platoon_sim.protocol.scenario.params import RobotParams
+from tests.helpers import wheelhouse
+from tests.helpers.processes import ROOT, free_port
+
+pytestmark = pytest.mark.integration
+
+
+def _env() -> dict:
+    """The environment without anything that would put the checkout on sys.path."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME")}
+    env["PYTHONUNBUFFERED"] = "1"
+    env["PIP_NO_INDEX"] = "1"  # prove it installs offline
+    return env
+
+
+def _check(cmd, **kw) -> subprocess.CompletedProcess:
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(), **kw)
+    assert proc.returncode == 0, f"{cmd[:3]}... exited {proc.returncode}:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
+    return proc
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory) -> Path:
+    """A fresh venv with the project's wheel and its dependencies; returns its bin/ folder."""
+    tmp = tmp_path_factory.mktemp("pkg")
+    dist = tmp / "dist"
+    _check([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist),
+            str(ROOT)], cwd=tmp, timeout=120)
+    wheels = list(dist.glob("platoon_sim-*.whl"))
+    assert len(wheels) == 1, wheels
+    venv = tmp / "venv"
+    _check([sys.executable, "-m", "venv", "--without-pip", str(venv)], timeout=60)
+    # this environment's pip installs into the fresh interpreter (--python), resolving the
+    # wheel's Requires-Dist against the wheelhouse only
+    house = wheelhouse.build(tmp / "wheelhouse")
+    _check([sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install", "-q", "--no-compile",
+            "--no-index", "--find-links", str(house), str(wheels[0])], cwd=tmp, timeout=120)
+    return venv / "bin"
+
+
+def test_wheel_carries_scenarios_licence_and_metadata(installed):
+    wheel = next((installed.parent.parent / "dist").glob("platoon_sim-*.whl"))
+    names = zipfile.ZipFile(wheel).namelist()
+    bundled = sorted(p.name for p in (ROOT / "scenarios").glob("*.toml"))
+    assert sorted(Path(n).name for n in names if n.startswith("platoon_sim/scenarios/") and n.endswith(".toml")) == bundled
+    assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
+    # one import name: nothing at the top of site-packages that another distribution could own
+    assert {n.split("/")[0] for n in names if ".dist-info/" not in n} == {"platoon_sim"}
+    meta = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith(".dist-info/METADATA"))).decode()
+    assert "License-Expression: MIT" in meta
+    assert "Classifier: Programming Language :: Python :: 3.11" in meta
+    for dep in tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]:
+        assert f"Requires-Dist: {dep.split('>')[0].split('<')[0]}" in meta
+
+
+def test_installed_code_is_the_wheel_not_the_checkout(installed, tmp_path):
+    out = _check([str(installed / "python"), "-c",
+                  "from platoon_sim import coordinator, scenarios, world, recorder; print(coordinator.__file__, scenarios.__file__)"],
+                 cwd=tmp_path).stdout
+    for path in out.split():
+        assert Path(path).is_relative_to(installed.parent), path
+
+
+def test_scenarios_lists_every_bundled_scenario_from_elsewhere(installed, tmp_path):
+    out = _check([str(installed / "platoon"), "scenarios"], cwd=tmp_path).stdout
+    for p in (ROOT / "scenarios").glob("*.toml"):
+        assert p.stem in out, f"{p.stem} missing from `platoon scenarios`:\n{out}"
+
+
+def test_run_paper_single_from_a_temporary_directory(installed, tmp_path):
+    port = free_port()
+    proc = subprocess.run([str(installed / "platoon"), "run", "paper-single", "--listen", f"tcp/127.0.0.1:{port}",
+                           "--namespace", f"t{port}", "--quiet", "--json"],
+                          cwd=tmp_path, capture_output=True, text=True, env=_env(), timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(next(l for l in proc.stdout.splitlines() if l.startswith("{")))
+    assert result["complete"] and result["recording"] == "runs/paper-single.mcap"
+    recording = tmp_path / "runs" / "paper-single.mcap"
+    assert recording.stat().st_size > 10_000
+    assert f"recording {recording}" in proc.stderr  # the default output is said, in full
+    assert (tmp_path / "runs" / "logs" / "paper-single" / "world.log").exists()
+    # the installed `report` reads the recording back and agrees with the run's own table
+    (robot,) = result["robots"]
+    assert not robot["failed"] and robot["encoder_x"] > 1.0
+    rep = _check([str(installed / "platoon"), "report", str(recording), "--no-plots"], cwd=tmp_path).stdout
+    assert f"{robot['encoder_x']:.3f}, {robot['encoder_y']:.3f}" in rep, rep
+    # and `export --ros2` (rosbags must be a declared dependency): the wheels rolled without
+    # slipping (the limit holds), so each wheel turned by the distance over the wheel radius
+    _check([str(installed / "platoon"), "export", str(recording), "--ros2", "bag"], cwd=tmp_path)
+    from tests.test_ros2_export import read_bag
+
+    bag = read_bag(tmp_path / "bag")
+    x = [tr.transform.translation.x for _, m in bag["/tf"][1] for tr in m.transforms
+         if tr.child_frame_id == "robot_1/truth"]
+    (_, j0), (_, j1) = bag["/robot_1/joint_states"][1][0], bag["/robot_1/joint_states"][1][-1]
+    assert x[-1] - x[0] > 1.0
+    turned = [b - a for a, b in zip(j0.position, j1.position)]
+    assert turned == pytest.approx([(x[-1] - x[0]) / RobotParams().r] * 2, rel=1e-3)

@@ -1,0 +1,135 @@
+"""Runs at scale and runs that go wrong: N robots from robots.count alone, a robot that
+stalls and rejoins, a real-time run that cannot keep up and says so."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from tests.helpers.processes import run_platoon
+from tests.helpers.runs import Run, events, read_mcap
+
+pytestmark = pytest.mark.integration
+
+
+def test_robots_count_alone_runs_thirty_robots_in_a_line(tmp_path):
+    run = Run(tmp_path, "paper-platoon", "robots.count=30", "sim.duration=0.3")
+    code, result, err = run.wait(timeout=240)
+    assert code == 0, err
+    assert result["complete"] and len(result["robots"]) == 30
+    topics = read_mcap(run.mcap)
+    ns = run.namespace
+    first = json.loads(topics[f"{ns}/world/truth"][0][2])
+    xs = [r["x"] for r in first["robots"]]
+    assert xs[0] == pytest.approx(0.6096)  # paper-platoon's leader, the others behind at the spacing
+    assert all(a - b == pytest.approx(0.6096) for a, b in zip(xs, xs[1:]))
+    assert all(len(topics[f"{ns}/robot/{i}/state"]) == 30 for i in range(1, 31))
+    assert result["missing"] == {}, (result["missing_truth_steps"], run.recorder_log())
+
+
+@pytest.mark.parametrize("kind", ["stall", "link_loss"])
+def test_a_stalled_or_cut_off_robot_is_failed_alone_and_rejoins(tmp_path, kind):
+    """Robot 2 stops answering (stall) or loses its link for 1.5 s (lockstep timeout 1 s):
+    only it is failed, its follower goes on without waiting for it, and it rejoins."""
+    run = Run(tmp_path, "paper-platoon", "sim.duration=8.0", "sim.lockstep_timeout=1.0", "sim.neighbour_timeout=0.5",
+              f"faults=[{{kind=\"{kind}\", robot=2, t=1.0, duration=1.5}}]")
+    code, result, err = run.wait(timeout=120)
+    assert result["complete"], err
+    topics = read_mcap(run.mcap)
+    evs = events(topics, run.namespace)
+    failed = {e["robot"] for e in evs if e["kind"] == "robot_failed"}
+    assert failed == {2}, [e["message"] for e in evs]
+    rejoined = [e for e in evs if e["kind"] == "robot_rejoined"]
+    assert rejoined and rejoined[0]["robot"] == 2
+    # robot 3 answered every step: nobody waited on the stalled robot longer than the world did
+    assert len(topics[f"{run.namespace}/robot/3/state"]) == 800
+    # after rejoining, robot 2 is driven again: the last truth shows it active
+    last = json.loads(topics[f"{run.namespace}/world/truth"][-1][2])
+    assert [r["active"] for r in last["robots"]] == [True, True, True]
+    assert code == 1  # a robot failed during the run: the exit status says so
+
+
+def test_realtime_run_that_cannot_keep_up_reports_misses_and_what_is_missing(tmp_path):
+    run = Run(tmp_path, "paper-platoon", "sim.duration=1.0", "sim.mode=\"realtime\"",
+              "faults=[{kind=\"slow\", robot=3, t=0.2, delay=0.025}]")
+    code, result, err = run.wait(timeout=120)
+    assert code == 0, err
+    assert result["deadline_misses"] >= 20, result["deadline_misses"]
+    by_robot = result["deadline_misses_by_robot"]
+    assert by_robot[2] == max(by_robot) and by_robot[2] >= 20
+    assert isinstance(result["missing"], dict)  # per channel; nothing is lost between bus and file
+    info = run_platoon("info", str(run.mcap), "--json")
+    described = json.loads(info.stdout)
+    assert described["completeness"]["deadline_misses"] == result["deadline_misses"]
+    text = run_platoon("info", str(run.mcap)).stdout
+    assert "deadline misses" in text
+
+
+def test_realtime_starts_its_clock_once_every_robot_answered_step_zero(tmp_path):
+    """A robot slow to give its first answer (here stalled 0.5 s in step 0) delays the
+    start instead of missing the first 50 deadlines: the first exchange sets up links."""
+    run = Run(tmp_path, "paper-platoon", "sim.duration=1.0", "sim.mode=\"realtime\"",
+              "faults=[{kind=\"stall\", robot=2, t=0.0, duration=0.5}]")
+    code, result, err = run.wait(timeout=120)
+    assert code == 0, err
+    assert not any(r["failed"] for r in result["robots"])
+    assert result["deadline_misses_by_robot"][1] <= 5, result["deadline_misses_by_robot"]  # ~50 before
+    truth = sorted(read_mcap(run.mcap)[f"{run.namespace}/world/truth"])  # by log time (simulation)
+    received = [wall for _, wall, _ in truth]  # the recorder's wall clock (when it took them)
+    assert received[1] - received[0] > 0.3e9  # step 1 waited for robot 2's first answer (0.5 s)
+
+
+def test_truncated_truth_counts_as_missing_in_the_completeness_report():
+    from platoon_sim.protocol.wire.keys import Keys
+    from platoon_sim.protocol.wire.messages import Truth, WorldSummary
+    from platoon_sim.recorder.completeness import Completeness, missing_text
+
+    c = Completeness(Keys("ns"))
+    for step in (0, 1, 2, 5):
+        c.on_message("ns/world/truth", Truth(step=step, t=step * 0.01, robots=[]))
+    summary = WorldSummary(step=5, t=0.05, steps=5, complete=True, mode="lockstep",
+                           published={"world/truth": 6})
+    report = c.report(summary)
+    assert report["missing"] == {"ns/world/truth": 2} and not report["complete"]
+    assert c.report(None)["missing"] == {"ns/world/truth": 2}  # from step gaps without a summary
+    assert math.isfinite(report["missing_total"])
+    # which steps: what a user (or a failing test) needs to tell a lost start from a lost end
+    assert report["missing_truth_steps"] == [[3, 4]]
+    assert missing_text(report) == "ns/world/truth 2 (truth of step 3-4)"
+    c.on_message("ns/world/truth", Truth(step=3, t=0.03, robots=[]))
+    late = WorldSummary(step=7, t=0.07, steps=7, complete=True, mode="lockstep", published={"world/truth": 8})
+    assert c.report(late)["missing_truth_steps"] == [[4, 4], [6, 7]]
+    c.on_message("ns/world/truth", Truth(step=4, t=0.04, robots=[]))
+    assert "missing_truth_steps" not in c.report(summary) and missing_text(c.report(summary)) == ""
+
+
+def test_the_last_clock_alone_ends_a_run_only_when_the_summary_is_overdue():
+    """The stop waits for the world's summary; a world that dies after its last clock
+    ends the run SUMMARY_GRACE later instead of never."""
+    import threading
+
+    from platoon_sim.coordinator.run import SUMMARY_GRACE, Coordinator
+
+    from platoon_sim.coordinator.scenarios import load_scenario
+    from platoon_sim.protocol.wire import codec
+    from platoon_sim.protocol.wire.limits import RunLimits
+    from platoon_sim.protocol.wire.messages import Clock
+
+    class LastClock:  # the clock ring, holding the last step's clock
+        def try_recv(self):
+            payload = codec.encode(Clock(step=coord.sc.sim.steps, t=coord.sc.sim.duration))
+            return type("Sample", (), {"payload": type("P", (), {"to_bytes": lambda self: payload})(),
+                                       "key_expr": "ns/sim/clock"})()
+
+    coord = object.__new__(Coordinator)  # the end-of-run logic only, without a bus
+    coord.sc = load_scenario("paper-platoon", [], None)
+    coord.limits, coord.lock, coord.changed = RunLimits.from_scenario(coord.sc), threading.Lock(), threading.Event()
+    coord.complete, coord.final_clock_at, coord._clock_sub = threading.Event(), None, LastClock()
+    assert not coord.summary_overdue(100.0)  # no last clock yet
+    coord.poll_clock()
+    assert coord.step == coord.sc.sim.steps and coord.final_clock_at is not None
+    assert not coord.complete.is_set(), "the last clock alone must not end the run: the summary comes after it"
+    coord.final_clock_at = 100.0
+    assert not coord.summary_overdue(100.0 + SUMMARY_GRACE / 2)
+    assert coord.summary_overdue(100.0 + SUMMARY_GRACE + 0.1) and coord.complete.is_set()

@@ -1,0 +1,8 @@
+"""What the tests share, in one place.
+
+- `processes`: free ports, `platoon` and `python -m` as real child processes, zenoh sessions.
+- `runs`: a whole `platoon run` as a test drives it (`Run`, `Recorded`), MCAP read back.
+- `recordings`: small recordings with known contents, and a bus listener.
+- `schemas`: a tiny JSON Schema checker.
+- `wheelhouse`: wheels of the installed dependencies, for install tests without network.
+"""

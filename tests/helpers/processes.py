@@ -1,0 +1,57 @@
+"""Running the project's processes for real: free loopback ports, `platoon` and `python -m`
+as child processes, zenoh sessions with scouting off and explicit endpoints."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import zenoh
+
+from platoon_sim.coordinator.harness import free_port, wait_for, wait_liveliness  # noqa: F401 (shared with the plugin)
+from platoon_sim.protocol.runtime.bus import BusOptions
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def platoon_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "platoon_sim.coordinator.cli", *args]
+
+
+def run_platoon(*args: str, timeout: float = 120, cwd: Path | None = None, env: dict | None = None):
+    """Run `platoon ARGS` to completion and return the CompletedProcess (text)."""
+    full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+    return subprocess.run(platoon_cmd(*args), capture_output=True, text=True, timeout=timeout,
+                          cwd=cwd or ROOT, env=full_env)
+
+
+PYTHON = sys.executable
+
+
+def endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def open_session(listen: list[str] = (), connect: list[str] = ()) -> zenoh.Session:
+    """A peer session with scouting off and explicit endpoints."""
+    return zenoh.open(BusOptions(listen=listen, connect=connect).zenoh_config())
+
+
+def child_env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    for name in ("PLATOON_ZENOH_CONNECT", "PLATOON_ZENOH_LISTEN", "PLATOON_NAMESPACE", "PLATOON_ZENOH_CONFIG"):
+        env.pop(name, None)
+    return env
+
+
+def start_module(module: str, *args: str) -> subprocess.Popen:
+    """`python -m module args...` from the repo root, output captured."""
+    return subprocess.Popen([PYTHON, "-m", module, *args], cwd=ROOT, env=child_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def run_module(module: str, *args: str, timeout: float = 15.0) -> subprocess.CompletedProcess:
+    return subprocess.run([PYTHON, "-m", module, *args], cwd=ROOT, env=child_env(),
+                          capture_output=True, text=True, timeout=timeout)

@@ -1,0 +1,132 @@
+"""Helpers for the multi-process tests: start `platoon run` on a fresh port, read MCAP back."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+
+from platoon_sim.coordinator.harness import processes_with, run_command
+from platoon_sim.protocol.wire.keys import Keys
+from tests.helpers.processes import ROOT, free_port, wait_for, wait_liveliness  # noqa: F401 (re-exported)
+
+
+class Run:
+    """One `platoon run` started as a real process on its own loopback port."""
+
+    def __init__(self, tmp: Path, scenario: str, *sets: str, seed: int | None = None, name: str = "run",
+                 extra: tuple[str, ...] = ()):
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.mcap = tmp / f"{name}.mcap"
+        self.logs = tmp / f"{name}-logs"
+        self.namespace = f"t{self.port}"
+        args = run_command(scenario, self.endpoint, self.namespace, self.mcap, self.logs, sets=sets, seed=seed,
+                           extra=extra)
+        self.proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True,
+                                     env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+    def wait(self, timeout: float = 120) -> tuple[int, dict | None, str]:
+        out, err = self.proc.communicate(timeout=timeout)
+        result = None
+        for line in out.splitlines():
+            if line.startswith("{"):
+                result = json.loads(line)
+        return self.proc.returncode, result, err
+
+    def wait_started(self, timeout: float = 60) -> bool:
+        """Wait until the coordinator has started the clock (it declares its ready token just after)."""
+        import zenoh
+
+        from platoon_sim.protocol.runtime.bus import BusOptions
+
+        session = zenoh.open(BusOptions(connect=[self.endpoint]).zenoh_config())
+        try:
+            return wait_liveliness(session, f"{self.namespace}/ready/coordinator/0", timeout)
+        finally:
+            session.close()
+
+    def recorder_log(self, lines: int = 20) -> str:
+        """The end of the recorder's and the world's logs, for a failure message."""
+        out = []
+        for name in ("record.log", "world.log"):
+            path = self.logs / name
+            text = path.read_text(errors="replace").splitlines()[-lines:] if path.exists() else ["(no log)"]
+            out.append(f"--- {name}\n" + "\n".join(text))
+        return "\n".join(out)
+
+    def children(self) -> list[int]:
+        """PIDs of this run's child processes (they connect to its endpoint)."""
+        return [pid for pid in processes_with(self.endpoint) if pid != self.proc.pid]
+
+    def child_pid(self, role: str, rid: int | None = None) -> int | None:
+        for pid in self.children():
+            try:
+                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+            except OSError:
+                continue
+            if role in cmd and (rid is None or (f"{rid}" in cmd and "--id" in cmd)):
+                return pid
+        return None
+
+
+
+def read_mcap(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:
+    """topic -> [(log_time, publish_time, payload)] of a complete, indexed MCAP file."""
+    out: dict[str, list] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append((message.log_time, message.publish_time, message.data))
+    return out
+
+
+def events(topics: dict, ns: str) -> list[dict]:
+    """Every process's events (v2: one key per process), in file order."""
+    keys = Keys(ns)
+    merged = sorted(((pt, p) for topic, msgs in topics.items() if keys.is_events(topic) for _, pt, p in msgs),
+                    key=lambda x: x[0])
+    return [json.loads(p) for _, p in merged]
+
+
+class Recorded:
+    """Per-step arrays of a finished run, read back from its MCAP file."""
+
+    def __init__(self, run: Run):
+        code, result, err = run.wait(timeout=240)
+        assert code == 0, err
+        self.result = result
+        self.robots = {r["id"]: r for r in result["robots"]}
+        topics = read_mcap(run.mcap)
+        ns = run.namespace
+        truth = [json.loads(p) for _, _, p in topics[f"{ns}/world/truth"]]
+        self.t = np.array([m["t"] for m in truth])
+        self.slipping = np.array([[any(w["slipping"] for w in r["wheels"]) for r in m["robots"]] for m in truth])
+        self.x = np.array([[r["x"] for r in m["robots"]] for m in truth])  # axle midpoint, (steps, robots)
+        self.y = np.array([[r["y"] for r in m["robots"]] for m in truth])
+        self.phi = np.array([[r["phi"] for r in m["robots"]] for m in truth])
+        self.mu_true = np.array([[np.mean([w["mu"] for w in r["wheels"]]) for r in m["robots"]] for m in truth])
+        n = len(self.robots)
+        self.events = events(topics, ns)
+        self.mu_est = {i: np.array([json.loads(p)["mu_estimate"] for _, _, p in topics[f"{ns}/robot/{i}/state"]])
+                       for i in range(1, n + 1)}
+
+    def episodes(self, rid: int) -> int:
+        """Number of separate slip episodes of robot `rid` (gaps of < 0.1 s merged)."""
+        s = self.slipping[:, rid - 1].astype(int)
+        starts = np.flatnonzero(np.diff(np.r_[0, s]) == 1)
+        ends = np.flatnonzero(np.diff(np.r_[s, 0]) == -1)
+        merged = 0
+        last_end = -10**9
+        for a, b in zip(starts, ends):
+            if a - last_end > 10:
+                merged += 1
+            last_end = b
+        return merged
+
+    def max(self, key: str) -> float:
+        return max(r[key] for r in self.robots.values())

@@ -1,0 +1,147 @@
+"""`--foxglove [HOST:]PORT`: a real run (and a replay of its recording) served live over the
+Foxglove WebSocket protocol, watched by a plain WebSocket client speaking that protocol."""
+from __future__ import annotations
+
+import json
+import struct
+import subprocess
+import time
+
+import pytest
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from tests.helpers.processes import free_port, platoon_cmd, run_platoon
+from tests.helpers.runs import ROOT, Run
+from tests.helpers.processes import child_env
+
+pytestmark = pytest.mark.integration
+
+SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk 0.30 speaks (the app offers it)
+OP_MESSAGE, OP_TIME = 0x01, 0x02
+
+
+def _connect(port: int, timeout: float = 60):
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=2)
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
+def watch(port: int, want: set[str], seconds: float = 60):
+    """Connect, subscribe to the `want` topics as they are advertised, collect until each has
+    messages (or time is up). Returns (advertised {topic: channel}, {topic: [(ts, json)]}, times)."""
+    advertised: dict[str, dict] = {}
+    got: dict[str, list] = {}
+    times: list[int] = []
+    deadline = time.monotonic() + seconds
+
+    def done() -> bool:
+        return all(len(got.get(t, [])) >= 5 for t in want)
+
+    while time.monotonic() < deadline and not done():
+        try:
+            _watch_once(port, want, deadline, done, advertised, got, times)
+        except ConnectionClosed:  # the server drops a client that falls behind (a loaded machine): reconnect
+            got.setdefault("(reconnects)", []).append(None)
+            continue
+        except OSError:  # the server is gone (the run ended): keep what was received
+            break
+    return advertised, got, times
+
+
+def _watch_once(port, want, deadline, done, advertised, got, times) -> None:
+    by_sub: dict[int, str] = {}
+    with _connect(port) as ws:
+        while time.monotonic() < deadline and not done():
+            try:
+                frame = ws.recv(timeout=1)
+            except TimeoutError:
+                continue
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg.get("op") == "advertise":
+                    subs = []
+                    for ch in msg["channels"]:
+                        advertised[ch["topic"]] = ch
+                        if ch["topic"] in want:
+                            sid = len(by_sub) + 1
+                            by_sub[sid] = ch["topic"]
+                            subs.append({"id": sid, "channelId": ch["id"]})
+                    if subs:
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                continue
+            if frame[0] == OP_MESSAGE:
+                sid, ts = struct.unpack_from("<IQ", frame, 1)
+                got.setdefault(by_sub[sid], []).append((ts, json.loads(frame[13:])))
+            elif frame[0] == OP_TIME:
+                times.append(struct.unpack_from("<Q", frame, 1)[0])
+
+
+def _check(advertised, got, times, ns: str, duration: float) -> None:
+    for topic in (f"{ns}/world/truth", f"{ns}/robot/1/state", f"{ns}/robot/1/sensors", f"{ns}/camera/poses",
+                  "/foxglove/tf", "/foxglove/scene", "/foxglove/robot_1/encoder_pose",
+                  "/foxglove/robot_1/camera_pose"):
+        assert topic in advertised, (topic, sorted(advertised))
+    assert advertised["/foxglove/tf"]["schemaName"] == "foxglove.FrameTransforms"
+    assert advertised["/foxglove/tf"]["encoding"] == "json"
+    assert advertised[f"{ns}/robot/1/state"]["schemaName"] == "platoon.State"
+    counts = {topic: len(v) for topic, v in got.items()}
+    assert all(counts.get(topic) for topic in ("/foxglove/tf", "/foxglove/robot_1/encoder_pose")), counts
+    tf = got["/foxglove/tf"]
+    children = {t["child_frame_id"] for _, m in tf for t in m["transforms"]}
+    assert {"robot_1/truth", "robot_1/encoder"} <= children
+    poses = got["/foxglove/robot_1/encoder_pose"]
+    for ts, m in poses:  # the message time is the simulation time of the pose it carries
+        assert ts == m["timestamp"]["sec"] * 1_000_000_000 + m["timestamp"]["nsec"]
+        assert 0 <= ts <= duration * 1e9
+        assert m["frame_id"] == "world"
+    stamps = [ts for ts, _ in poses]
+    assert stamps == sorted(stamps) and stamps[-1] > stamps[0]
+    assert times and max(times) <= duration * 1e9 + 1 and times == sorted(times)  # server time = sim time
+
+
+def test_run_and_replay_served_live(tmp_path):
+    fox = free_port()
+    duration = 4.0
+    run = Run(tmp_path, "paper-single", f"sim.duration={duration}", 'sim.mode="realtime"',
+              extra=("--foxglove", f"127.0.0.1:{fox}"))
+    want = {"/foxglove/tf", "/foxglove/robot_1/encoder_pose"}
+    try:
+        advertised, got, times = watch(fox, want)
+    finally:
+        code, result, err = run.wait(timeout=120)
+    assert code == 0, err
+    _check(advertised, got, times, run.namespace, duration)
+    assert "live view for Foxglove" in err
+
+    # the recording, replayed live: same channels, the derived ones made anew
+    fox2 = free_port()
+    # --delay: the watcher is connected before the 4 s of replay start (CI once saw none of its tf)
+    replay = subprocess.Popen(platoon_cmd("replay", str(run.mcap), "--foxglove", str(fox2), "--wait", "0",
+                                          "--delay", "1", "--namespace", run.namespace + "r", "--quiet"),
+                              cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        advertised, got, times = watch(fox2, want)
+    finally:
+        out, err = replay.communicate(timeout=60)
+    assert replay.returncode == 0, err
+    _check(advertised, got, times, run.namespace + "r", duration)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--no-record"], "--foxglove is served by the recorder"),
+    (["--attach"], "--attach starts none"),
+])
+def test_foxglove_needs_the_recorder(args, message):
+    res = run_platoon("run", "paper-single", "--foxglove", "8765", *args, timeout=30)
+    assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr
+
+
+def test_foxglove_bad_address():
+    res = run_platoon("record", "--out", "/tmp/x.mcap", "--foxglove", "host:notaport", timeout=30)
+    assert res.returncode == 2 and "--foxglove wants [HOST:]PORT" in res.stderr

@@ -1,0 +1,133 @@
+"""`platoon export FILE --ros2 OUT`: the bag reads back with rosbags' own reader, with the
+standard types, one message per source message, and the recording's values."""
+from __future__ import annotations
+
+import math
+
+import pytest
+from mcap.reader import make_reader
+from rosbags.rosbag2 import Reader
+
+from platoon_sim.coordinator.cli import main
+from platoon_sim.recorder.read import reader
+from platoon_sim.recorder.formats import ros2 as ros2_export
+from tests.helpers.recordings import DT, NS, STEPS, make_recording, truth_x
+
+
+def read_bag(path):
+    """topic -> (type, [(bag time ns, message)]) via rosbags' Reader and CDR deserializer."""
+    ts = ros2_export.typestore()
+    out = {}
+    with Reader(path) as bag:
+        for c in bag.connections:
+            out[c.topic] = (c.msgtype, [])
+        for conn, t, raw in bag.messages():
+            out[conn.topic][1].append((t, ts.deserialize_cdr(raw, conn.msgtype)))
+    return out
+
+
+def yaw(q) -> float:
+    return 2 * math.atan2(q.z, q.w)
+
+
+def stamp(header) -> float:
+    return header.stamp.sec + 1e-9 * header.stamp.nanosec
+
+
+@pytest.fixture
+def bag(tmp_path, capsys):
+    rec = make_recording(tmp_path / "run.mcap", drift=0.05)
+    out = tmp_path / "bag"
+    assert main(["export", str(rec), "--ros2", str(out)]) == 0
+    return rec, out, capsys.readouterr().out
+
+
+def test_bag_has_the_standard_types_and_one_message_per_source(bag):
+    rec, out, text = bag
+    topics = read_bag(out)
+    expected_types = {"/clock": "rosgraph_msgs/msg/Clock", "/tf": "tf2_msgs/msg/TFMessage"}
+    for rid in (1, 2):
+        expected_types |= {f"/robot_{rid}/odom": "nav_msgs/msg/Odometry",
+                           f"/robot_{rid}/camera/pose": "geometry_msgs/msg/PoseStamped",
+                           f"/robot_{rid}/joint_states": "sensor_msgs/msg/JointState"}
+    assert {t: typ for t, (typ, _) in topics.items()} == expected_types
+    # counts against the recording's own channel counts
+    counts = {ch.topic: ch.count for ch in reader.summary(rec).channels}
+    steps = counts[f"{NS}/world/truth"]
+    assert steps == STEPS + 1
+    assert len(topics["/clock"][1]) == steps
+    for rid in (1, 2):
+        assert len(topics[f"/robot_{rid}/odom"][1]) == counts[f"{NS}/robot/{rid}/pose"]
+        assert len(topics[f"/robot_{rid}/camera/pose"][1]) == counts[f"{NS}/camera/poses"]
+        assert len(topics[f"/robot_{rid}/joint_states"][1]) == steps
+    # camera frames fall on world steps here: one TFMessage per step with every transform of it
+    tf = topics["/tf"][1]
+    assert len(tf) == steps
+    assert sum(len(m.transforms) for _, m in tf) == 2 * steps + 2 * steps + 2 * counts[f"{NS}/camera/poses"]
+    for topic in expected_types:  # printed with its count
+        assert topic in text
+
+
+def test_bag_values_and_time_are_the_recordings(bag):
+    _, out, _ = bag
+    topics = read_bag(out)
+    t_end, odom = topics["/robot_2/odom"][1][-1]
+    assert t_end == round(STEPS * DT * 1e9) and stamp(odom.header) == pytest.approx(STEPS * DT)
+    assert odom.header.frame_id == "world" and odom.child_frame_id == "robot_2/encoder"
+    assert odom.pose.pose.position.x == pytest.approx(truth_x(2, STEPS) + 0.05)  # the encoder's drift
+    assert odom.twist.twist.linear.x == pytest.approx(1.0) and yaw(odom.pose.pose.orientation) == pytest.approx(0)
+    _, cam = topics["/robot_2/camera/pose"][1][-1]
+    assert cam.pose.position.x == pytest.approx(truth_x(2, STEPS))
+    _, joints = topics["/robot_2/joint_states"][1][-1]
+    assert list(joints.name) == ["robot_2/right_wheel_joint", "robot_2/left_wheel_joint"]
+    assert list(joints.effort) == pytest.approx([0.02, 0.02])  # the applied torque after step 20
+    _, last_tf = topics["/tf"][1][-1]
+    frames = {tr.child_frame_id: tr for tr in last_tf.transforms}
+    assert set(frames) == {f"robot_{r}/{k}" for r in (1, 2) for k in ("truth", "encoder", "camera")}
+    assert all(tr.header.frame_id == "world" for tr in frames.values())
+    assert frames["robot_1/truth"].transform.translation.x == pytest.approx(truth_x(1, STEPS))
+    _, clock = topics["/clock"][1][-1]
+    assert (clock.clock.sec, clock.clock.nanosec) == (1, 0)
+    times = [t for _, msgs in topics.values() for t, _ in msgs]
+    assert min(times) == 0 and max(times) == t_end
+    # the file itself: MCAP with ros2msg schemas and CDR messages, in time order
+    (mcap_file,) = out.glob("*.mcap")
+    with open(mcap_file, "rb") as f:
+        r = make_reader(f)
+        s = r.get_summary()
+        assert {sc.encoding for sc in s.schemas.values()} == {"ros2msg"}
+        assert {ch.message_encoding for ch in s.channels.values()} == {"cdr"}
+        log = [m.log_time for _, _, m in r.iter_messages(log_time_order=False)]
+    assert log == sorted(log)
+    assert "storage_identifier: mcap" in (out / "metadata.yaml").read_text()
+
+
+def test_quaternion_carries_the_heading():
+    b = ros2_export._Build(ros2_export.typestore())
+    for phi in (0.0, 0.3, -1.2, 3.0):
+        q = b.quat(phi)
+        assert yaw(q) == pytest.approx(phi) and q.x == q.y == 0 and q.z ** 2 + q.w ** 2 == pytest.approx(1)
+
+
+def test_bad_input_is_one_line_exit_2(bag, tmp_path, capsys):
+    rec, out, _ = bag
+    assert main(["export", str(rec), "--ros2", str(out)]) == 2  # never overwrites
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "exists already" in err
+    assert main(["export", str(tmp_path / "missing.mcap"), "--ros2", str(tmp_path / "b2")]) == 2
+    assert capsys.readouterr().err.startswith("platoon export: error:")
+    assert not (tmp_path / "b2").exists()
+
+
+def test_a_contract_v1_recording_exports_too(tmp_path):
+    """The kept v1 file (pose/status/cmd per robot) gives the same bag topics, one odometry
+    per recorded pose."""
+    from tests.helpers.processes import ROOT
+
+    rec = ROOT / "tests" / "data" / "v1-paper-platoon-1s.mcap"
+    assert main(["export", str(rec), "--ros2", str(tmp_path / "bag")]) == 0
+    topics = read_bag(tmp_path / "bag")
+    counts = {ch.topic: ch.count for ch in reader.summary(rec).channels}
+    assert len(topics["/clock"][1]) == counts["platoon/world/truth"]
+    for rid in (1, 2, 3):
+        assert len(topics[f"/robot_{rid}/odom"][1]) == counts[f"platoon/robot/{rid}/pose"]

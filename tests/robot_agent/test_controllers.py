@@ -1,0 +1,102 @@
+"""The pluggable controllers: the interface, Ploeg's CACC equations and its time-gap
+equilibrium, and two controllers side by side in `platoon compare` on real runs."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from platoon_sim.coordinator.cli import main
+from platoon_sim.coordinator.inprocess import run_inprocess
+from platoon_sim.coordinator.scenarios import load_scenario
+from platoon_sim.protocol.wire.messages import Pose
+from platoon_sim.protocol.scenario.spec import from_dict
+from platoon_sim.robot_agent.controllers import (CONTROLLERS, ControlInput, Controller, OpenLoop, PloegCacc, TrackController,
+                                     make_controller)
+from platoon_sim.robot_agent.core import RobotCore
+from platoon_sim.robot_agent.odometry import OdometryState
+from platoon_sim.robot_agent.reference import Reference
+from tests.helpers.runs import Recorded, Run
+
+
+def test_control_mode_picks_the_controller():
+    assert set(CONTROLLERS) == {"track", "open_loop", "cacc"}
+    for mode, kind in (("track", TrackController), ("open_loop", OpenLoop), ("cacc", PloegCacc)):
+        sc = from_dict({"control": {"mode": mode}})
+        assert type(make_controller(sc, 2)) is kind
+        assert type(RobotCore(sc, 2).controller) is kind
+        assert issubclass(kind, Controller)
+    # the spacing policy: the paper's constant gap, the CACC's time gap
+    sc = from_dict({"control": {"mode": "cacc", "cacc": {"headway": 0.4}}, "robots": {"spacing": 0.5}})
+    assert make_controller(sc, 2).spacing(0.3) == pytest.approx(0.5 + 0.4 * 0.3)
+    assert make_controller(from_dict({"robots": {"spacing": 0.5}}), 2).spacing(0.3) == 0.5
+
+
+def test_unknown_controller_section_key_is_an_error_naming_it():
+    from platoon_sim.protocol.scenario.spec import ScenarioError, apply_overrides
+
+    with pytest.raises(ScenarioError, match=r"control\.cacc\.gain.*valid keys in \[control\.cacc\]: headway"):
+        apply_overrides({}, ["control.cacc.gain=1"])
+    with pytest.raises(ScenarioError, match="control.mode"):
+        from_dict({"control": {"mode": "pid"}})
+
+
+def _input(t, error, v, nb_v, source="neighbour", dt=0.01):
+    odo = OdometryState(t, 0.0, 0.0, 0.0, v, 0.0)
+    ref = Reference(0.0, 0.0, 0.0, nb_v, 0.0, source)
+    nb = Pose(step=int(round(t / dt)), t=t, x=1.0, y=0.0, phi=0.0, v=nb_v, omega=0.0)
+    return ControlInput(t=t, dt=dt, reference=ref, odometry=odo, error=error, neighbour=nb, rebase=False)
+
+
+def test_ploeg_update_is_the_papers_equation():
+    """h du/dt = -u + kp e + kd (v_pred - v - h a) + a_pred, v_d = integral of u (Ploeg 2011, Plexe)."""
+    sc = from_dict({"control": {"mode": "cacc", "cacc": {"headway": 0.5, "kp": 0.2, "kd": 0.7}}})
+    c = PloegCacc(sc, 2)
+    dt, e = 0.01, 0.1
+    v_d, _ = c.command(_input(0.0, (e, 0.0, 0.0), 0.2, 0.2))
+    assert v_d == pytest.approx(0.2 + dt * dt / 0.5 * 0.2 * e)  # first step from the robot's own speed
+    # a constant spacing error, no speed difference: u follows its first-order lag to kp e
+    for k in range(1, 400):
+        c.command(_input(k * dt, (e, 0.0, 0.0), 0.2, 0.2))
+    assert c.u == pytest.approx(0.2 * e, rel=1e-3)
+    # the leader never runs the CACC; a follower without a fresh predecessor falls back to tracking
+    lead = PloegCacc(sc, 1)
+    assert lead.command(_input(0.0, (e, 0.0, 0.0), 0.2, 0.2)) == TrackController(sc, 1).command(
+        _input(0.0, (e, 0.0, 0.0), 0.2, 0.2))
+    c.command(_input(4.0, (e, 0.0, 0.0), 0.2, 0.2, source="extrapolated"))
+    assert c.v_cmd is None
+
+
+def test_cacc_chain_settles_on_the_time_gap():
+    """Ploeg's equilibrium (u = 0, de = 0) is e = 0: after a cruise every follower's gap is
+    spacing + h v, larger than the paper controller's constant spacing."""
+    sets = ['control.mode="cacc"', 'robots.topology="chain"', "robots.count=4", "robots.start=[]",
+            "profile.t=[0,2,6,8,16]", "profile.v=[0,0.3,0.3,0.1,0.1]", "sim.duration=16"]
+    sc = load_scenario("paper-platoon", sets)
+    res = run_inprocess(sc)
+    pose = res.trace["truth_pose"][-1]
+    gaps = pose[:-1, 0] - pose[1:, 0]
+    v = 0.1
+    assert gaps == pytest.approx(sc.robots.spacing + sc.control.cacc.headway * v, abs=0.005)
+    assert not res.trace["slipping"].any()
+    track = run_inprocess(load_scenario("paper-platoon", sets[1:])).trace["truth_pose"][-1]
+    assert track[:-1, 0] - track[1:, 0] == pytest.approx(sc.robots.spacing, abs=0.002)
+
+
+@pytest.mark.integration
+def test_compare_puts_two_controllers_side_by_side(tmp_path, capsys):
+    track = Run(tmp_path, "paper-platoon", name="track")
+    cacc = Run(tmp_path, "paper-platoon", 'control.mode="cacc"', name="cacc")
+    a, b = Recorded(track), Recorded(cacc)
+    # during the 0.22 m/s cruise (9.7 s to 13.5 s) the CACC keeps spacing + h v, the paper spacing
+    k = int(np.searchsorted(b.t, 13.4))
+    v = 0.22
+    for rec, gap in ((a, 0.6096), (b, 0.6096 + 0.5 * v)):
+        assert rec.x[k, :-1] - rec.x[k, 1:] == pytest.approx(gap, abs=0.015)
+    assert main(["compare", str(track.mcap), str(cacc.mcap)]) == 0
+    out = capsys.readouterr().out
+    assert "controller track" in out and "controller cacc, h 0.5 s" in out
+    assert "control.mode: track -> cacc" in out
+    row = next(line for line in out.splitlines() if line.strip("│ ").startswith("all"))
+    assert math.isfinite(float(row.split("│")[6]))  # spacing RMS of B, against its own policy
