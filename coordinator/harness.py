@@ -23,8 +23,6 @@ from typing import Any, Mapping, Sequence
 
 from platoon_sim.coordinator.launcher import terminate
 
-#: placeholders of an external robot's command line, filled per robot
-PLACEHOLDERS = ("{connect}", "{id}", "{namespace}")
 STOP_GRACE = 20.0  # s for `platoon run` to stop its children after SIGINT (it gives them 15 s)
 
 

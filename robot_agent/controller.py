@@ -125,11 +125,6 @@ class InnerLoop:
         if not self.frozen_w:
             self.int_w += w_e * dt
 
-    def reset(self) -> None:
-        self.int_v = self.int_w = self.a_v = self.a_w = 0.0
-        self._prev = None
-
-
 def _sign(x: float) -> int:
     return (x > 0) - (x < 0)
 

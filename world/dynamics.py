@@ -128,9 +128,6 @@ class WorldCore:
         c, sn = np.cos(phi), np.sin(phi)
         return np.column_stack((s[:, X] - self._d * c, s[:, Y] - self._d * sn, phi))
 
-    def com_pose(self) -> np.ndarray:
-        return self._state[:, [X, Y, PHI]]
-
     # Body-frame velocities are reported as the contact solver left them (in the frame of
     # the heading at the last impulse): then a rolling wheel has exactly zero slip in the
     # reported state. The world-frame velocity (vx, vy) is the integrated state; between

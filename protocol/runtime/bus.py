@@ -417,7 +417,7 @@ class Node:
         want = [n for n in expected if n != me]
         deadline = time.monotonic() + timeout
         try:
-            while not (stop and stop) and time.monotonic() < deadline:
+            while not stop and time.monotonic() < deadline:
                 if all(n in seen for n in want):
                     break
                 changed.wait(0.1)
@@ -550,7 +550,7 @@ class Node:
     def fetch_config(self, timeout: float = 60.0, stop: StopFlag | None = None) -> bytes:
         """Ask the coordinator's queryable for the resolved scenario, retrying until it answers."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not (stop and stop):
+        while time.monotonic() < deadline and not stop:
             for reply in self.session.get(self.keys.config, timeout=1.0):
                 if reply.ok is not None:
                     return reply.ok.payload.to_bytes()
