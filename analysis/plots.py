@@ -30,139 +30,8 @@ import numpy as np
 if TYPE_CHECKING:  # pragma: no cover
     from platoon_sim.analysis.run_data import RobotSeries, RunData
 
-MAX_POINTS = 4000  # per line; longer series are decimated by a stride
-MAX_PANELS = 8  # robots shown in per-robot subplots
-DPI = 110
-
-
-def _figure(width: float, height: float):
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _colour(i: int) -> str:
-    palette = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
-               "#bcbd22", "#17becf"]
-    return palette[i % len(palette)]
-
-
-def _dec(n: int, max_points: int = MAX_POINTS) -> slice:
-    return slice(None, None, max(1, int(np.ceil(n / max_points))))
-
-
-def _marks(n: int, per_line: int = 60) -> int:
-    """markevery giving about `per_line` markers on a line of n points."""
-    return max(1, n // per_line)
-
-
-def _style_legend(ax, data: "RunData", styles: list[str], extra: list | None = None, markers: bool = False,
-                  **kw) -> None:
-    """One legend entry per robot colour (with its marker shape when `markers`) plus one per
-    line style (encoder / camera / truth)."""
-    from matplotlib.lines import Line2D
-
-    handles = [Line2D([], [], color=_colour(i), linewidth=2.5, label=f"robot {rid}",
-                      marker=_robot_marker(i) if markers else None, markersize=5)
-               for i, rid in enumerate(data.robots)][:12]
-    looks = {"encoder": dict(color="0.2", linewidth=1.6),
-             "camera": dict(color="0.2", linestyle="none", marker="o", markersize=4, markerfacecolor="none"),
-             "truth": dict(color="0.2", linestyle="--", linewidth=0.9)}
-    handles += [Line2D([], [], label=name, **looks[name]) for name in styles]
-    handles += extra or []
-    if len(data.robots) > 4:  # many entries: beside the axes, not over the lines
-        kw.update(loc="upper left", bbox_to_anchor=(1.01, 1.0), ncol=1)
-    ax.legend(handles=handles, fontsize=8, ncol=kw.pop("ncol", 2), **kw)
-
-
-def _plain_axis(ax, min_span: float) -> None:
-    """Tick labels as plain numbers, never an offset or a power (`1e-12` over a mm axis reads
-    as a real value), and at least `min_span` of range, so numerical noise (1e-12 mm) reads
-    as flat zero instead of being blown up to fill the axes. Call after plotting."""
-    from matplotlib.ticker import ScalarFormatter
-
-    fmt = ScalarFormatter(useOffset=False)
-    fmt.set_scientific(False)
-    ax.yaxis.set_major_formatter(fmt)
-    lo, hi = ax.get_ylim()
-    if hi - lo < min_span:
-        mid = 0.5 * (lo + hi)
-        ax.set_ylim(mid - 0.5 * min_span, mid + 0.5 * min_span)
-
-
-def _robot_marker(i: int) -> str:
-    """A marker shape per robot (not the camera's circle), to tell overlapping lines apart."""
-    return ["s", "^", "D", "v", "P", "X", "*", "<", ">", "h"][i % 10]
-
-
-def overlapping(curves: list[tuple[np.ndarray, np.ndarray]], span: float, tol: float = 0.02,
-                share: float = 0.5) -> bool:
-    """True when some two of the (t, value) curves lie within `tol` x `span` of each other for
-    more than `share` of their common time: drawn in one panel, one would hide the other."""
-    for a in range(len(curves)):
-        for b in range(a + 1, len(curves)):
-            (ta, va), (tb, vb) = curves[a], curves[b]
-            if len(ta) < 2 or len(tb) < 2:
-                continue
-            lo, hi = max(ta[0], tb[0]), min(ta[-1], tb[-1])
-            if hi <= lo:
-                continue
-            grid = np.linspace(lo, hi, 400)
-            close = np.abs(np.interp(grid, ta, va) - np.interp(grid, tb, vb)) <= tol * span
-            if close.mean() > share:
-                return True
-    return False
-
-
-def _y_scale(data: "RunData", coord: str) -> tuple[float, str]:
-    """(factor, unit) for a position axis: mm when every value stays within 0.1 m."""
-    if coord != "y":
-        return 1.0, "m"
-    vals = [np.abs(a).max() for s in data.robots.values() for a in (s.enc_y, s.cam_y, s.y) if len(a)]
-    return (1000.0, "mm") if vals and max(vals) < 0.1 else (1.0, "m")
-
-
-def _coordination(ax, data: "RunData", label: bool = True) -> None:
-    t0 = data.summary.coordination_start
-    if data.summary.n > 1 and 0 < t0 <= data.summary.last_t:
-        ax.axvline(t0, color="0.4", linestyle=":", linewidth=1.2,
-                   label=f"coordination starts ({t0:g} s)" if label else None)
-
-
-def _subtitle(data: "RunData") -> str:
-    return f"{data.name} ({data.limiter_label})"
-
-
-def _save(fig, out: Path, name: str) -> Path:
-    path = out / name
-    fig.savefig(path)
-    return path
-
-
-def _panel_ids(data: "RunData") -> list[int]:
-    """Robots given a subplot: all of them, or the MAX_PANELS that slipped / saturated most."""
-    ids = list(data.robots)
-    if len(ids) <= MAX_PANELS:
-        return ids
-    res = data.summary.robots
-
-    def score(rid: int):
-        r = res.get(rid)
-        return (r.slip_time, r.saturated_fraction, r.max_slip_speed, -rid) if r else (0, 0, 0, -rid)
-
-    return sorted(sorted(ids, key=score, reverse=True)[:MAX_PANELS])
-
-
-def _panels_note(data: "RunData") -> str:
-    n = len(data.robots)
-    return f" - {MAX_PANELS} of {n} robots, those that slipped or saturated most" if n > MAX_PANELS else ""
-
+from platoon_sim.analysis import _plot_style as style
+from platoon_sim.analysis._plot_style import overlapping  # noqa: F401 (part of this module's API)
 
 # ---------------------------------------------------------------------------- figures
 
@@ -170,18 +39,18 @@ def fig5a_position(data: "RunData", out: Path) -> Path:
     ids = list(data.robots)
     per_robot = len(ids) <= 4
     rows = (len(ids) if per_robot else 1) + 1
-    fig = _figure(8.5, 2.3 * rows + 0.6)
+    fig = style.figure(8.5, 2.3 * rows + 0.6)
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     for i, rid in enumerate(ids):
         s = data.robots[rid]
         ax = axes[i] if per_robot else axes[0]
-        c = _colour(i)
-        d = _dec(len(s.enc_t))
+        c = style.colour(i)
+        d = style.dec(len(s.enc_t))
         ax.plot(s.enc_t[d], s.enc_x[d], color=c, linewidth=1.6, label="encoder")
         if len(s.cam_t):
             ax.plot(s.cam_t, s.cam_x, linestyle="none", marker="o", markersize=3.5, markerfacecolor="none",
-                    color=c, markevery=_marks(len(s.cam_t)), label="camera")
-        d = _dec(len(s.t))
+                    color=c, markevery=style.marks(len(s.cam_t)), label="camera")
+        d = style.dec(len(s.t))
         ax.plot(s.t[d], s.x[d], color="k" if per_robot else c, linestyle="--", linewidth=0.9, alpha=0.7,
                 label="truth")
         if per_robot:
@@ -191,22 +60,22 @@ def fig5a_position(data: "RunData", out: Path) -> Path:
             ax.grid(alpha=0.3)
     if not per_robot:
         axes[0].set_ylabel("x [m]")
-        _style_legend(axes[0], data, ["encoder", "camera", "truth"], loc="upper left", ncol=3)
+        style.style_legend(axes[0], data, ["encoder", "camera", "truth"], loc="upper left", ncol=3)
         axes[0].grid(alpha=0.3)
     ax = axes[-1]
     for i, rid in enumerate(ids):
         tc, err = data.robots[rid].encoder_vs_camera()
         if len(err):
-            ax.plot(tc, 1000 * err, color=_colour(i), linewidth=1.4, label=f"robot {rid}")
+            ax.plot(tc, 1000 * err, color=style.colour(i), linewidth=1.4, label=f"robot {rid}")
     ax.set_ylabel("|encoder - camera| [mm]")
-    _plain_axis(ax, 1.0)
+    style.plain_axis(ax, 1.0)
     ax.set_xlabel("time [s]")
     ax.set_title("distance between encoder odometry and camera position", fontsize=10, loc="left")
     ax.grid(alpha=0.3)
     if ax.lines:
         ax.legend(loc="upper left", fontsize=8, ncol=min(5, len(ids)))
-    fig.suptitle(f"Fig. 5(a): position from encoders and camera - {_subtitle(data)}")
-    return _save(fig, out, "fig5a_position.png")
+    fig.suptitle(f"Fig. 5(a): position from encoders and camera - {style.subtitle(data)}")
+    return style.save(fig, out, "fig5a_position.png")
 
 
 def positions_figure(data: "RunData", coord: str, label: str):
@@ -214,7 +83,7 @@ def positions_figure(data: "RunData", coord: str, label: str):
     truth dashed. When two robots' lines would lie on top of each other (the y of a straight
     platoon: all zero), each robot gets its own panel (shared axes); with more than 4 robots
     they stay in one panel and each robot's line carries its own marker shape instead."""
-    k, unit = _y_scale(data, coord)
+    k, unit = style.y_scale(data, coord)
     min_span = 1.0 if unit == "mm" else 0.001  # 1 mm either way
     series = []
     for i, (rid, s) in enumerate(data.robots.items()):
@@ -222,34 +91,34 @@ def positions_figure(data: "RunData", coord: str, label: str):
         series.append((i, rid, s, k * enc, k * cam, k * tru))
     values = [v for *_, e, c, t in series for v in (e, c, t) if len(v)]
     span = max(float(np.ptp(np.concatenate(values))) if values else 0.0, min_span)
-    overlap = len(series) > 1 and overlapping([(s.enc_t, e) for _, _, s, e, _, _ in series], span)
+    overlap = len(series) > 1 and style.overlapping([(s.enc_t, e) for _, _, s, e, _, _ in series], span)
     panels = overlap and len(series) <= 4
-    fig = _figure(8.5, 1.8 * len(series) + 1.2 if panels else 4.8)
+    fig = style.figure(8.5, 1.8 * len(series) + 1.2 if panels else 4.8)
     axes = list(fig.subplots(len(series), 1, sharex=True, sharey=True, squeeze=False)[:, 0]) if panels \
         else [fig.subplots()] * len(series)
     for ax, (i, rid, s, enc, cam, tru) in zip(axes, series):
-        c = _colour(i)
-        d = _dec(len(s.enc_t))
-        marks = dict(marker=_robot_marker(i), markersize=5, markevery=(i * 7, 7 * len(series))) \
+        c = style.colour(i)
+        d = style.dec(len(s.enc_t))
+        marks = dict(marker=style.robot_marker(i), markersize=5, markevery=(i * 7, 7 * len(series))) \
             if overlap and not panels else {}
         ax.plot(s.enc_t[d], enc[d], color=c, linewidth=1.6, **marks)
         if len(s.cam_t):
             ax.plot(s.cam_t, cam, linestyle="none", marker="o", markersize=3.5, markerfacecolor="none",
-                    color=c, markevery=_marks(len(s.cam_t), 40))
-        d = _dec(len(s.t))
+                    color=c, markevery=style.marks(len(s.cam_t), 40))
+        d = style.dec(len(s.t))
         ax.plot(s.t[d], tru[d], color=c, linestyle="--", linewidth=0.8, alpha=0.7)
         if panels:
             ax.set_title(f"robot {rid}", fontsize=10, loc="left")
     for ax in dict.fromkeys(axes):  # each distinct axes once
-        _coordination(ax, data, label=ax is axes[0])
+        style.coordination(ax, data, label=ax is axes[0])
         ax.set_ylabel(f"{coord} [{unit}]")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
-    _plain_axis(axes[0], min_span)  # shared y: once is enough
+    style.plain_axis(axes[0], min_span)  # shared y: once is enough
     extra = [h for h in axes[0].get_lines() if not h.get_label().startswith("_")]
-    _style_legend(axes[0], data, ["encoder", "camera", "truth"], extra, loc="best",
+    style.style_legend(axes[0], data, ["encoder", "camera", "truth"], extra, loc="best",
                   markers=overlap and not panels)
-    title = f"{label}: {coord} positions of the robots - {_subtitle(data)}"
+    title = f"{label}: {coord} positions of the robots - {style.subtitle(data)}"
     if panels:  # the legend under the panels, where it hides no point
         legend = axes[0].get_legend()
         handles, labels = legend.legend_handles, [t.get_text() for t in legend.get_texts()]
@@ -262,58 +131,58 @@ def positions_figure(data: "RunData", coord: str, label: str):
 
 
 def _positions(data: "RunData", out: Path, coord: str, name: str, label: str) -> Path:
-    return _save(positions_figure(data, coord, label), out, name)
+    return style.save(positions_figure(data, coord, label), out, name)
 
 
 def xy_paths(data: "RunData", out: Path) -> Path:
-    fig = _figure(8.5, 4.8)
+    fig = style.figure(8.5, 4.8)
     ax = fig.subplots()
     for i, (rid, s) in enumerate(data.robots.items()):
-        c = _colour(i)
-        d = _dec(len(s.enc_t))
+        c = style.colour(i)
+        d = style.dec(len(s.enc_t))
         ax.plot(s.enc_x[d], s.enc_y[d], color=c, linewidth=1.6)
-        d = _dec(len(s.t))
+        d = style.dec(len(s.t))
         ax.plot(s.x[d], s.y[d], color=c, linestyle="--", linewidth=0.9, alpha=0.7)
         if len(s.cam_t):
             ax.plot(s.cam_x, s.cam_y, linestyle="none", marker="o", markersize=3, markerfacecolor="none",
-                    color=c, markevery=_marks(len(s.cam_t), 40))
+                    color=c, markevery=style.marks(len(s.cam_t), 40))
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    _plain_axis(ax, 0.001)
+    style.plain_axis(ax, 0.001)
     ax.grid(alpha=0.3)
-    _style_legend(ax, data, ["encoder", "camera", "truth"], loc="best")
-    ax.set_title(f"paths in the plane (axes not to scale) - {_subtitle(data)}", fontsize=10)
-    return _save(fig, out, "xy_paths.png")
+    style.style_legend(ax, data, ["encoder", "camera", "truth"], loc="best")
+    ax.set_title(f"paths in the plane (axes not to scale) - {style.subtitle(data)}", fontsize=10)
+    return style.save(fig, out, "xy_paths.png")
 
 
 def spacing_errors(data: "RunData", out: Path) -> Path | None:
     followers = [(i, rid, s) for i, (rid, s) in enumerate(data.robots.items()) if len(s.spacing_t)]
     if not followers:
         return None
-    fig = _figure(8.5, 4.5)
+    fig = style.figure(8.5, 4.5)
     ax = fig.subplots()
     t0 = data.summary.coordination_start
     for i, rid, s in followers:
-        d = _dec(len(s.spacing_t))
+        d = style.dec(len(s.spacing_t))
         r = data.summary.robots[rid]
         rms = f", RMS {1000 * r.spacing_rms:.1f} mm after {t0:g} s" if r.spacing_n else ""
-        ax.plot(s.spacing_t[d], 1000 * s.spacing_error[d], color=_colour(i), linewidth=1.4,
+        ax.plot(s.spacing_t[d], 1000 * s.spacing_error[d], color=style.colour(i), linewidth=1.4,
                 label=f"robot {rid} to robot {rid - 1}{rms}")
     ax.axhline(0, color="k", linewidth=0.7)
     if 0 < t0:
         ax.axvspan(min(float(s.spacing_t[0]) for _, _, s in followers), t0, color="0.85", alpha=0.5,
                    label="before coordination (own reference)")
-    _coordination(ax, data)
+    style.coordination(ax, data)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("spacing error [mm]")
-    _plain_axis(ax, 1.0)
+    style.plain_axis(ax, 1.0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     policy = f"({data.summary.spacing:g} m + {data.summary.headway:g} s x v)" if data.summary.headway \
         else f"{data.summary.spacing:g} m"
     ax.set_title(f"spacing error = gap along predecessor's heading - {policy} - "
-                 f"{_subtitle(data)}", fontsize=10)
-    return _save(fig, out, "spacing_errors.png")
+                 f"{style.subtitle(data)}", fontsize=10)
+    return style.save(fig, out, "spacing_errors.png")
 
 
 def _shade_slip(ax, s: "RobotSeries") -> None:
@@ -334,17 +203,17 @@ def _figure_legend(fig, axes) -> None:
 
 
 def torques(data: "RunData", out: Path) -> Path:
-    ids = _panel_ids(data)
-    fig = _figure(8.5, 2.2 * len(ids) + 0.7)
+    ids = style.panel_ids(data)
+    fig = style.figure(8.5, 2.2 * len(ids) + 0.7)
     axes = fig.subplots(len(ids), 1, sharex=True, sharey=True, squeeze=False)[:, 0]
     limiter_on = (not data.scenario_stored) or data.scenario.limiter.enabled
     for k, (ax, rid) in enumerate(zip(axes, ids)):
         s = data.robots[rid]
-        d = _dec(len(s.t))
+        d = style.dec(len(s.t))
         ax.plot(s.t[d], s.tau[d, 0], color="#1f77b4", linewidth=2.0, label="right wheel, applied")
         ax.plot(s.t[d], s.tau[d, 1], color="#ff7f0e", linewidth=1.0, label="left wheel, applied")
         if len(s.status_t):
-            d2 = _dec(len(s.status_t))
+            d2 = style.dec(len(s.status_t))
             ax.plot(s.status_t[d2], s.tau_raw[d2, 0], color="#1f77b4", linewidth=0.7, alpha=0.45,
                     linestyle="-.", label="right, before the limiter")
             ax.plot(s.status_t[d2], s.tau_raw[d2, 1], color="#ff7f0e", linewidth=0.7, alpha=0.45,
@@ -360,17 +229,17 @@ def torques(data: "RunData", out: Path) -> Path:
         ax.grid(alpha=0.3)
     _figure_legend(fig, axes)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"wheel torques against the slip limit - {_subtitle(data)}{_panels_note(data)}")
-    return _save(fig, out, "torques.png")
+    fig.suptitle(f"wheel torques against the slip limit - {style.subtitle(data)}{style.panels_note(data)}")
+    return style.save(fig, out, "torques.png")
 
 
 def slip_speed(data: "RunData", out: Path) -> Path:
-    ids = _panel_ids(data)
-    fig = _figure(8.5, 1.9 * len(ids) + 0.7)
+    ids = style.panel_ids(data)
+    fig = style.figure(8.5, 1.9 * len(ids) + 0.7)
     axes = fig.subplots(len(ids), 1, sharex=True, sharey=True, squeeze=False)[:, 0]
     for k, (ax, rid) in enumerate(zip(axes, ids)):
         s = data.robots[rid]
-        d = _dec(len(s.t))
+        d = style.dec(len(s.t))
         ax.plot(s.t[d], s.slip_speed[d, 0], color="#1f77b4", linewidth=2.0, label="right wheel")
         ax.plot(s.t[d], s.slip_speed[d, 1], color="#ff7f0e", linewidth=1.0, label="left wheel")
         _shade_slip(ax, s)
@@ -384,9 +253,9 @@ def slip_speed(data: "RunData", out: Path) -> Path:
     axes[0].set_ylim(0, max(1.1 * top, 0.005))  # shared; numerical noise (1e-16 m/s) reads as zero
     _figure_legend(fig, axes)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"wheel slip speed (contact velocity relative to the floor) - {_subtitle(data)}"
-                 f"{_panels_note(data)}")
-    return _save(fig, out, "slip_speed.png")
+    fig.suptitle(f"wheel slip speed (contact velocity relative to the floor) - {style.subtitle(data)}"
+                 f"{style.panels_note(data)}")
+    return style.save(fig, out, "slip_speed.png")
 
 
 def mu_moved(data: "RunData", tol: float = 1e-6) -> bool:
@@ -398,15 +267,15 @@ def mu_moved(data: "RunData", tol: float = 1e-6) -> bool:
 def mu_estimate(data: "RunData", out: Path) -> Path | None:
     if not mu_moved(data):
         return None
-    fig = _figure(8.5, 4.5)
+    fig = style.figure(8.5, 4.5)
     ax = fig.subplots()
     for i, (rid, s) in enumerate(data.robots.items()):
-        c = _colour(i)
+        c = style.colour(i)
         if len(s.status_t):
-            d = _dec(len(s.status_t))
+            d = style.dec(len(s.status_t))
             ax.plot(s.status_t[d], s.mu_estimate[d], color=c, linewidth=1.6, label=f"robot {rid} estimate")
         if len(s.t) and np.nanmax(s.mu_true) > 0:
-            d = _dec(len(s.t))
+            d = style.dec(len(s.t))
             true = np.min(s.mu_true[d], axis=1)
             true = np.where(true > 0, true, np.nan)  # 0 = not computed yet (before the first step)
             ax.plot(s.t[d], true, color=c, linewidth=0.8, linestyle=":",
@@ -417,8 +286,8 @@ def mu_estimate(data: "RunData", out: Path) -> Path | None:
     ax.set_ylabel("friction coefficient mu [-]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2, loc="best")
-    ax.set_title(f"online friction estimate - {_subtitle(data)}", fontsize=10)
-    return _save(fig, out, "mu_estimate.png")
+    ax.set_title(f"online friction estimate - {style.subtitle(data)}", fontsize=10)
+    return style.save(fig, out, "mu_estimate.png")
 
 
 # ---------------------------------------------------------------------------- string stability
@@ -431,19 +300,19 @@ def string_stability_plot(data: "RunData", out: Path) -> Path | None:
     ss = string_stability(data.summary)
     if ss is None:
         return None
-    fig = _figure(8.5, 6.0)
+    fig = style.figure(8.5, 6.0)
     ax, ax2 = fig.subplots(2, 1, sharex=True)
     ids = np.array(ss.ids)
-    ax.plot(ids, 1000 * np.array(ss.max_error), "o-", color=_colour(1), label="max |error|")
-    ax.plot(ids, 1000 * np.array(ss.rms_error), "s-", color=_colour(0), label="RMS")
+    ax.plot(ids, 1000 * np.array(ss.max_error), "o-", color=style.colour(1), label="max |error|")
+    ax.plot(ids, 1000 * np.array(ss.rms_error), "s-", color=style.colour(0), label="RMS")
     ax.set_ylabel("spacing error [mm]")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title(f"spacing error along the string ({data.scenario.robots.topology}) - {_subtitle(data)}",
+    ax.set_title(f"spacing error along the string ({data.scenario.robots.topology}) - {style.subtitle(data)}",
                  fontsize=10)
-    ax2.plot(ids[1:], ss.amp_max, "o-", color=_colour(1), label="max, robot i / robot i-1")
-    ax2.plot(ids[1:], ss.amp_rms, "s-", color=_colour(0), label="RMS, robot i / robot i-1")
+    ax2.plot(ids[1:], ss.amp_max, "o-", color=style.colour(1), label="max, robot i / robot i-1")
+    ax2.plot(ids[1:], ss.amp_rms, "s-", color=style.colour(0), label="RMS, robot i / robot i-1")
     ax2.axhline(1.0, color="k", linewidth=1.0, linestyle="--", label="1: no growth")
     ax2.axhspan(1.0, STRING_TOLERANCE, color="0.85", alpha=0.5)
     ax2.set_xlabel("robot (string order)")
@@ -451,7 +320,7 @@ def string_stability_plot(data: "RunData", out: Path) -> Path | None:
     ax2.grid(alpha=0.3)
     ax2.legend(fontsize=8)
     ax2.set_xticks(ids if len(ids) <= 15 else ids[::max(1, len(ids) // 15)])
-    return _save(fig, out, "string_stability.png")
+    return style.save(fig, out, "string_stability.png")
 
 
 # ---------------------------------------------------------------------------- shared friction map
@@ -462,12 +331,38 @@ def friction_map(data: "RunData", out: Path) -> Path | None:
     against its position, beside the true mu under its wheels."""
     if not data.friction:
         return None
+    fig = style.figure(9.0, 7.5)
+    ax, ax2 = fig.subplots(2, 1, height_ratios=[1.2, 1.0])
+    _map_plane(fig, ax, ax2, data)
+    nominal = data.scenario.limiter.mu_nominal
+    for i, (rid, s) in enumerate(data.robots.items()):
+        if len(s.status_t) and len(s.t):
+            xr = np.interp(s.status_t, s.t, s.x)
+            d = style.dec(len(xr))
+            ax2.plot(xr[d], s.mu_estimate[d], color=style.colour(i), linewidth=1.6,
+                     label=f"robot {rid}: mu of its limit")
+            true = np.min(s.mu_true, axis=1)
+            ok = true > 0
+            d = style.dec(int(ok.sum()))
+            ax2.plot(s.x[ok][d], true[ok][d], color=style.colour(i), linewidth=0.8, linestyle=":")
+    ax2.axhline(nominal, color="k", linestyle="--", linewidth=1.0, label=f"mu_nominal = {nominal:g}")
+    if any(len(s.x) for s in data.robots.values()):
+        ax2.set_xlim(ax.get_xlim())
+    ax2.set_xlabel("x of the robot [m]")
+    ax2.set_ylabel("mu [-]")
+    ax2.grid(alpha=0.3)
+    ax2.legend(fontsize=8, loc="best")
+    ax2.set_title("the limit's mu against position (solid) and the true mu under the wheels (dotted)",
+                  fontsize=10)
+    return style.save(fig, out, "friction_map.png")
+
+
+def _map_plane(fig, ax, ax2, data: "RunData") -> None:
+    """The upper panel of the friction map: patches, paths and each measurement, coloured by mu
+    (the patches are shaded on the lower panel too)."""
     from matplotlib.patches import Rectangle
 
-    fig = _figure(9.0, 7.5)
-    ax, ax2 = fig.subplots(2, 1, height_ratios=[1.2, 1.0])
     nominal = data.scenario.limiter.mu_nominal
-    xs = [s.x for s in data.robots.values() if len(s.x)]
     ys = [s.y for s in data.robots.values() if len(s.y)]
     lo_y = min(float(np.min(y)) for y in ys) - 0.3 if ys else -1.0
     hi_y = max(float(np.max(y)) for y in ys) + 0.3 if ys else 1.0
@@ -476,23 +371,14 @@ def friction_map(data: "RunData", out: Path) -> Path | None:
         ax.add_patch(Rectangle((patch.x_min, y0), patch.x_max - patch.x_min, y1 - y0, color="0.85",
                                zorder=0, label=f"patch, true mu {patch.mu_s:g}"))
         ax2.axvspan(patch.x_min, patch.x_max, color="0.85", zorder=0)
-    for i, (rid, s) in enumerate(data.robots.items()):
+    for i, s in enumerate(data.robots.values()):
         if len(s.x):
-            d = _dec(len(s.x))
-            ax.plot(s.x[d], s.y[d], color=_colour(i), linewidth=0.8, alpha=0.6)
-        if len(s.status_t) and len(s.t):
-            xr = np.interp(s.status_t, s.t, s.x)
-            d = _dec(len(xr))
-            ax2.plot(xr[d], s.mu_estimate[d], color=_colour(i), linewidth=1.6, label=f"robot {rid}: mu of its limit")
-            true = np.min(s.mu_true, axis=1)
-            ok = true > 0
-            d = _dec(int(ok.sum()))
-            ax2.plot(s.x[ok][d], true[ok][d], color=_colour(i), linewidth=0.8, linestyle=":")
+            d = style.dec(len(s.x))
+            ax.plot(s.x[d], s.y[d], color=style.colour(i), linewidth=0.8, alpha=0.6)
     obs = data.friction
     markers = "osd^v<>p*h"
-    ids = sorted({o.robot for o in obs})
     sc = None
-    for j, rid in enumerate(ids):
+    for j, rid in enumerate(sorted({o.robot for o in obs})):
         mine = [o for o in obs if o.robot == rid]
         sc = ax.scatter([o.x for o in mine], [o.y for o in mine], c=[o.mu for o in mine], cmap="viridis",
                         vmin=0.0, vmax=nominal, marker=markers[j % len(markers)], s=36, edgecolors="k",
@@ -505,17 +391,7 @@ def friction_map(data: "RunData", out: Path) -> Path | None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     ax.set_title(f"shared friction map: {len(obs)} measurements, radius {data.scenario.estimator.map_radius:g} m "
-                 f"- {_subtitle(data)}", fontsize=10)
-    ax2.axhline(nominal, color="k", linestyle="--", linewidth=1.0, label=f"mu_nominal = {nominal:g}")
-    if xs:
-        ax2.set_xlim(ax.get_xlim())
-    ax2.set_xlabel("x of the robot [m]")
-    ax2.set_ylabel("mu [-]")
-    ax2.grid(alpha=0.3)
-    ax2.legend(fontsize=8, loc="best")
-    ax2.set_title("the limit's mu against position (solid) and the true mu under the wheels (dotted)",
-                  fontsize=10)
-    return _save(fig, out, "friction_map.png")
+                 f"- {style.subtitle(data)}", fontsize=10)
 
 
 def write_plots(data: "RunData", out: str | Path) -> list[Path]:

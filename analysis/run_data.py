@@ -236,21 +236,33 @@ def load_run(path: str | Path) -> RunData:
     sc, stored = _scenario(s, notes)
     _integrity_notes(integ, sc if stored else None, notes)
     keys = Keys(ns)
-    truth_topic, camera_topic, events_topic = keys.truth, keys.camera, keys.events
-    pose_glob, status_glob, state_glob = keys.pose("*"), keys.status("*"), keys.state("*")  # v1, v1, v2
-    friction_glob = keys.friction("*")  # v2, estimator.shared_map
+    decoded, rejected = _decode(p, keys)
+    truths = [m for kind, _, m in decoded if kind == "truth"]
+    if not truths:
+        raise RecordingError(f"{p}: no truth messages on `{keys.truth}`: nothing to report")
+    if rejected:
+        notes.append(f"{rejected} message(s) did not decode and were skipped")
+    summary = _empty_summary(sc, stored, truths)
+    lists, events, friction = _accumulate(decoded, summary)
+    if hasattr(summary, "settle"):  # final positions at one common step, as `platoon run` prints them
+        summary.settle()
+    robots = {rid: _series(rid, lists[rid]) for rid in summary.robots}
+    return RunData(path=p, scenario=sc, scenario_stored=stored, namespace=ns, summary=summary, robots=robots,
+                   events=events, truncated=s.truncated, rejected=rejected, notes=notes, friction=friction)
 
-    # one pass over the file: decode into memory, in file order
+
+def _decode(p: Path, keys: Keys) -> tuple[list[tuple[str, int, object]], int]:
+    """One pass over the file: every message the report uses, decoded, in file order, as
+    (kind, robot id, message); and how many did not decode or were not their sender's to send."""
+    topics = [keys.truth, keys.camera, keys.events, f"{keys.events}/*/*",  # v2: one events key per process
+              keys.pose("*"), keys.status("*"), keys.state("*"), keys.friction("*")]  # v1, v1, v2, v2
     decoded: list[tuple[str, int, object]] = []
     rejected = 0
-    events_glob = f"{keys.events}/*/*"  # v2: one events key per process
-    for topic, _log, _pub, payload in reader.iter_messages(p, [truth_topic, camera_topic, events_topic, events_glob,
-                                                                pose_glob, status_glob, state_glob,
-                                                                friction_glob]):
+    for topic, _log, _pub, payload in reader.iter_messages(p, topics):
         try:
-            if topic == truth_topic:
+            if topic == keys.truth:
                 decoded.append(("truth", 0, codec.decode(payload, Truth)))
-            elif topic == camera_topic:
+            elif topic == keys.camera:
                 decoded.append(("camera", 0, codec.decode(payload, CameraPoses)))
             elif keys.is_events(topic):
                 ev = codec.decode(payload, Event)
@@ -259,88 +271,88 @@ def load_run(path: str | Path) -> RunData:
                     continue
                 decoded.append(("event", 0, ev))
             else:
-                rid = Keys.robot_id(topic)
-                if rid is None:
-                    continue
-                if topic.endswith("/state"):  # contract v2: pose and status in one message
-                    state = codec.decode(payload, State)
-                    decoded.append(("pose", rid, state.pose()))
-                    decoded.append(("status", rid, state.status()))
-                elif topic.endswith("/pose"):
-                    decoded.append(("pose", rid, codec.decode(payload, Pose)))
-                elif topic.endswith("/status"):
-                    decoded.append(("status", rid, codec.decode(payload, Status)))
-                elif topic.endswith("/friction"):
-                    decoded.append(("friction", rid, codec.decode(payload, FrictionObservation)))
+                decoded += _robot_message(topic, payload)
         except codec.Rejected:
             rejected += 1
-    truths = [m for kind, _, m in decoded if kind == "truth"]
-    if not truths:
-        raise RecordingError(f"{p}: no truth messages on `{truth_topic}`: nothing to report")
-    if rejected:
-        notes.append(f"{rejected} message(s) did not decode and were skipped")
+    return decoded, rejected
 
+
+def _robot_message(topic: str, payload: bytes) -> list[tuple[str, int, object]]:
+    rid = Keys.robot_id(topic)
+    if rid is None:
+        return []
+    if topic.endswith("/state"):  # contract v2: pose and status in one message
+        state = codec.decode(payload, State)
+        return [("pose", rid, state.pose()), ("status", rid, state.status())]
+    for suffix, kind, cls in (("/pose", "pose", Pose), ("/status", "status", Status),
+                              ("/friction", "friction", FrictionObservation)):
+        if topic.endswith(suffix):
+            return [(kind, rid, codec.decode(payload, cls))]
+    return []
+
+
+def _empty_summary(sc: Scenario, stored: bool, truths: list) -> RunSummary:
+    """The scenario's summary, or, for a file without one, a summary sized from its truths."""
     if stored:
-        summary = RunSummary.for_scenario(sc)
-    else:
-        n = max((r.id for m in truths for r in m.robots), default=1)
-        ts = np.array([m.t for m in truths])
-        dt = float(np.median(np.diff(ts))) if len(ts) > 1 else sc.sim.control_period
-        summary = RunSummary(n, dt if dt > 0 else sc.sim.control_period, sc.robots.spacing,
-                             sc.robots.coordination_start)
+        return RunSummary.for_scenario(sc)
+    n = max((r.id for m in truths for r in m.robots), default=1)
+    ts = np.array([m.t for m in truths])
+    dt = float(np.median(np.diff(ts))) if len(ts) > 1 else sc.sim.control_period
+    return RunSummary(n, dt if dt > 0 else sc.sim.control_period, sc.robots.spacing, sc.robots.coordination_start)
 
-    ids = list(summary.robots)
-    L: dict[int, dict[str, list]] = {rid: {k: [] for k in ("truth", "enc", "cam", "status", "spacing")}
-                                     for rid in ids}
+
+def _accumulate(decoded, summary: RunSummary):
+    """Feed the summary in file order and gather each robot's rows for its series."""
+    lists: dict[int, dict[str, list]] = {rid: {k: [] for k in ("truth", "enc", "cam", "status", "spacing")}
+                                         for rid in summary.robots}
     events: list[Event] = []
     friction: list[FrictionObservation] = []
     for kind, rid, msg in decoded:
         if kind == "truth":
             summary.on_truth(msg)
-            by_id = {}
-            for r in msg.robots:
-                lst = L.get(r.id)
-                if lst is None:
-                    continue
-                by_id[r.id] = r
-                w = {wh.side: wh for wh in r.wheels}
-                wr, wl = w.get("right"), w.get("left")
-                row = [msg.t, r.x, r.y, r.phi, r.v, float(r.active)]
-                for wh in (wr, wl):
-                    row += ([wh.torque, wh.slip_speed, float(wh.slipping), wh.mu, wh.angle, wh.rate]
-                            if wh is not None else [math.nan, math.nan, 0.0, math.nan, math.nan, math.nan])
-                lst["truth"].append(row)
-            for r_id, r in by_id.items():
-                pred = by_id.get(r_id - 1)
-                if pred is not None:
-                    gap = (pred.x - r.x) * math.cos(pred.phi) + (pred.y - r.y) * math.sin(pred.phi)
-                    L[r_id]["spacing"].append((msg.t, gap - summary.desired_gap(r.v)))
+            _truth_rows(msg, summary, lists)
         elif kind == "pose":
             summary.on_pose(rid, msg)
-            if rid in L:
-                L[rid]["enc"].append((msg.t, msg.x, msg.y, msg.phi, msg.v, msg.omega))
+            if rid in lists:
+                lists[rid]["enc"].append((msg.t, msg.x, msg.y, msg.phi, msg.v, msg.omega))
         elif kind == "status":
             summary.on_status(rid, msg)
-            if rid in L:
-                L[rid]["status"].append((msg.t, msg.tau_limit, msg.tau_r_raw, msg.tau_l_raw,
-                                         float(msg.saturated_r), float(msg.saturated_l), msg.mu_estimate))
+            if rid in lists:
+                lists[rid]["status"].append((msg.t, msg.tau_limit, msg.tau_r_raw, msg.tau_l_raw,
+                                             float(msg.saturated_r), float(msg.saturated_l), msg.mu_estimate))
         elif kind == "camera":
             summary.on_camera(msg)
             tc = msg.t_capture if msg.t_capture > 0 else msg.t
             for r in msg.robots:
-                if r.id in L:
-                    L[r.id]["cam"].append((tc, r.x, r.y, r.phi))
+                if r.id in lists:
+                    lists[r.id]["cam"].append((tc, r.x, r.y, r.phi))
         elif kind == "event":
             summary.on_event(msg.kind, msg.robot)
             events.append(msg)
         elif kind == "friction":
             friction.append(msg)
+    return lists, events, friction
 
-    if hasattr(summary, "settle"):  # final positions at one common step, as `platoon run` prints them
-        summary.settle()
-    robots = {rid: _series(rid, L[rid]) for rid in ids}
-    return RunData(path=p, scenario=sc, scenario_stored=stored, namespace=ns, summary=summary, robots=robots,
-                   events=events, truncated=s.truncated, rejected=rejected, notes=notes, friction=friction)
+
+def _truth_rows(msg: Truth, summary: RunSummary, lists: dict[int, dict[str, list]]) -> None:
+    """One truth message: a row per robot (pose, speed, both wheels) and each follower's spacing error."""
+    by_id = {}
+    for r in msg.robots:
+        lst = lists.get(r.id)
+        if lst is None:
+            continue
+        by_id[r.id] = r
+        w = {wh.side: wh for wh in r.wheels}
+        row = [msg.t, r.x, r.y, r.phi, r.v, float(r.active)]
+        for wh in (w.get("right"), w.get("left")):
+            row += ([wh.torque, wh.slip_speed, float(wh.slipping), wh.mu, wh.angle, wh.rate]
+                    if wh is not None else [math.nan, math.nan, 0.0, math.nan, math.nan, math.nan])
+        lst["truth"].append(row)
+    for r_id, r in by_id.items():
+        pred = by_id.get(r_id - 1)
+        if pred is not None:
+            gap = (pred.x - r.x) * math.cos(pred.phi) + (pred.y - r.y) * math.sin(pred.phi)
+            lists[r_id]["spacing"].append((msg.t, gap - summary.desired_gap(r.v)))
 
 
 def _arr(rows: list, width: int) -> np.ndarray:

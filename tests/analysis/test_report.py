@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from platoon_sim.coordinator.cli import main
+from platoon_sim.analysis import _plot_style as style
 from platoon_sim.analysis import run_data
 from platoon_sim.protocol.wire.messages import Pose
 from platoon_sim.recorder.record.writer import RecordingWriter
@@ -149,7 +150,7 @@ def test_fig5c_gives_overlapping_robots_a_panel_each(rec):
     data = run_data.load_run(rec)
     fig = plots.positions_figure(data, "y", "Fig. 5(c)")
     assert [ax.get_title(loc="left") for ax in fig.axes] == ["robot 1", "robot 2"]
-    for ax, colour in zip(fig.axes, (plots._colour(0), plots._colour(1))):
+    for ax, colour in zip(fig.axes, (style.colour(0), style.colour(1))):
         assert {line.get_color() for line in ax.get_lines() if line.get_linestyle() != ":"} == {colour}
     assert len(plots.positions_figure(data, "x", "Fig. 5(b)").axes) == 1
 
@@ -177,7 +178,7 @@ def test_mm_axes_have_no_offset_or_power_notation(rec, monkeypatch):
         s.y = 2e-15 * np.ones(len(s.y))
         s.spacing_error = 0.003 + 1e-12 * np.arange(len(s.spacing_error))  # 3 mm, constant to 1e-9 mm
     figures = []
-    monkeypatch.setattr(plots, "_save", lambda fig, out, name: figures.append(fig) or out / name)
+    monkeypatch.setattr(style, "save", lambda fig, out, name: figures.append(fig) or out / name)
     plots.write_plots(data, Path(rec).parent / "plots")
     assert len(figures) >= 7
     for fig in figures:
