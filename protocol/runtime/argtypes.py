@@ -7,16 +7,17 @@ import math
 from pathlib import Path
 
 
-def bounded(kind: type, lo: float, hi: float, what: str = "a number"):
-    """An int or float in [lo, hi] (finite), e.g. `--wait`, `--id`."""
+def bounded(kind: type, lo: float, hi: float, what: str = "a number", above: bool = False):
+    """An int or float in [lo, hi] (finite), e.g. `--wait`, `--id`; in (lo, hi] with `above`.
+    The one range check of every numeric flag, so every one is refused in the same words."""
 
     def convert(text: str):
         try:
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"`{text}` is not {what}") from None
-        if not (math.isfinite(value) and lo <= value <= hi):
-            raise argparse.ArgumentTypeError(f"`{text}` must be {what} in [{lo:g}, {hi:g}]")
+        if not (math.isfinite(value) and (lo < value if above else lo <= value) and value <= hi):
+            raise argparse.ArgumentTypeError(f"`{text}` must be {what} in {'(' if above else '['}{lo:g}, {hi:g}]")
         return value
 
     convert.__name__ = kind.__name__  # argparse names the type in its messages

@@ -24,6 +24,7 @@ from pathlib import Path
 import msgspec
 
 from platoon_sim.protocol.wire import codec
+from platoon_sim.protocol.runtime.argtypes import bounded
 from platoon_sim.protocol.runtime.bus import (BusOptions, Node, StopFlag, add_bus_args, use_one_zenoh_thread,
                                               zenoh_log_to_stdout)
 from platoon_sim.protocol.wire.keys import CONTRACT_VERSION, Keys
@@ -434,18 +435,6 @@ def _expected_from_config(data: bytes) -> list[str]:
         return []
 
 
-def _positive_float(flag: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be a number, got {text!r}") from None
-        if not 0 < value < 1e9:
-            raise argparse.ArgumentTypeError(f"{flag} must be > 0, got {text!r}")
-        return value
-    return parse
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of `platoon record`, the zenoh options among them."""
     add_bus_args(parser)
@@ -466,9 +455,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="do not record channels matching this glob (repeatable; wins over --topics)")
     parser.add_argument("--compression", choices=sorted(COMPRESSIONS), default="zstd",
                         help="chunk compression (default zstd; lz4 is faster, none is largest)")
-    parser.add_argument("--split-duration", type=_positive_float("--split-duration"), default=None, metavar="S",
+    parser.add_argument("--split-duration", type=bounded(float, 0, 1e9, "seconds", above=True), default=None, metavar="S",
                         help="start a new file FILE-0002.mcap, ... every S seconds of simulation time")
-    parser.add_argument("--split-size", type=_positive_float("--split-size"), default=None, metavar="MB",
+    parser.add_argument("--split-size", type=bounded(float, 0, 1e9, "megabytes", above=True), default=None, metavar="MB",
                         help="start a new file once the current one has reached MB megabytes (10^6 bytes)")
     live_view.add_argument(parser)
     parser.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")

@@ -19,6 +19,7 @@ import re
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
@@ -26,6 +27,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from platoon_sim.protocol.errors import PlatoonError, UserError
 from platoon_sim.protocol.runtime.argtypes import bounded
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.runtime.bus import ENV_NAMESPACE, BusOptions, Node, StopFlag, add_bus_args
@@ -34,7 +36,7 @@ from platoon_sim.recorder.read import integrity
 from platoon_sim.recorder.formats import live_view
 from platoon_sim.recorder.replay import control as control
 from platoon_sim.recorder.replay.timeline import Timeline
-from platoon_sim.recorder.read.reader import RecordingError, iter_messages, summary
+from platoon_sim.recorder.read.reader import iter_messages, summary
 from platoon_sim.recorder.channels import is_internal
 from platoon_sim.recorder.replay.source import END, LOOP_END, ReadAhead, Source, merged
 from platoon_sim.recorder.channels import channel_matcher
@@ -54,18 +56,6 @@ def parse_rate(text: str) -> float:
 
 
 _sim_time = bounded(float, 0, 1e9, "a simulation time [s]")
-
-
-def _positive(what: str, allow_zero: bool):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
-        if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-            raise argparse.ArgumentTypeError(f"{what} must be {'>= 0' if allow_zero else '> 0'}, got {text!r}")
-        return value
-    return parse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -90,9 +80,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--loop", action="store_true", help="start over at the end, until interrupted")
     parser.add_argument("--start-paused", action="store_true",
                         help="start paused: resume with space, or step with the right arrow / the control key")
-    parser.add_argument("--delay", type=_positive("--delay", True), default=0.0, metavar="S",
+    parser.add_argument("--delay", type=bounded(float, 0, 1e9, "seconds"), default=0.0, metavar="S",
                         help="wall seconds to wait before the first message (after --wait)")
-    parser.add_argument("--clock", type=_positive("--clock", False), default=None, metavar="HZ",
+    parser.add_argument("--clock", type=bounded(float, 0, 1e6, "a rate [Hz]", above=True), default=None, metavar="HZ",
                         help="publish the playback's simulation clock on NS/sim/clock at HZ (wall), paused "
                              "or not, instead of the recorded clock")
     parser.add_argument("--include-internal", action="store_true",
@@ -254,28 +244,57 @@ def _error(text: str) -> int:
     return 2
 
 
-def run(args: argparse.Namespace) -> int:
-    quiet = getattr(args, "quiet", False)
-    err = Console(stderr=True)
+@dataclass
+class ReplayPlan:
+    """What a replay will do, worked out from its arguments and files before it joins the bus."""
+
+    files: list[Path]
+    summaries: list
+    keys: list[str]  # publisher index -> key expression
+    sources: list[Source]
+    start_ns: int | None
+    end_ns: int | None
+    first: int  # log time the playback starts from
+    last: int  # and where it ends
+    control_ns: str
+    requested_ns: str | None
+    args: argparse.Namespace  # the playback options (rate, loop, clock, wait, delay, foxglove, quiet)
+
+    @property
+    def span(self) -> float:
+        return max(0.0, (self.last - self.first) / 1e9)
+
+
+def build_plan(args: argparse.Namespace) -> ReplayPlan:
+    """The plan, or a UserError naming what in the arguments or the files cannot be played."""
     files = [Path(f) for f in args.files]
-    try:
-        summaries = [summary(f) for f in files]
-    except RecordingError as exc:
-        return _error(str(exc))
+    summaries = [summary(f) for f in files]  # RecordingError for a missing or broken file
     for path in files:
         integ = integrity.check(path, steps=False)
         if integ.damaged:  # the reader stops at the first damage: say so rather than replay less quietly
             print(f"warning: {path}: {integ.summary_line()}; replaying what reads before it", file=sys.stderr)
     if args.start is not None and args.end is not None and args.end < args.start:
-        return _error(f"--end ({args.end}) is before --start ({args.start})")
+        raise UserError(f"--end ({args.end}) is before --start ({args.start})")
     try:
         match = channel_matcher(args.topics, args.exclude, args.regex)
     except re.error as exc:
-        return _error(f"bad regular expression in --topics/--exclude: {exc}")
+        raise UserError(f"bad regular expression in --topics/--exclude: {exc}") from None
     requested = _requested_namespace(args)
     ctl_ns = requested or summaries[0].namespace or "platoon"
+    keys, sources = _channels(args, files, summaries, match, requested, ctl_ns)
+    start_ns = None if args.start is None else int(round(args.start * 1e9))
+    end_ns = None if args.end is None else int(round(args.end * 1e9))
+    starts = [s.start_ns for s in summaries if s.start_ns is not None]
+    ends = [s.end_ns for s in summaries if s.end_ns is not None]
+    first = start_ns if start_ns is not None else min(starts, default=0)
+    last = min(end_ns, max(ends, default=0)) if end_ns is not None else max(ends, default=0)
+    return ReplayPlan(files, summaries, keys, sources, start_ns, end_ns, first, last, ctl_ns, requested, args)
+
+
+def _channels(args, files, summaries, match, requested, ctl_ns) -> tuple[list[str], list[Source]]:
+    """The key of each chosen channel, and each file as a source of those channels."""
     own_keys = {control.control_key(ctl_ns), control.status_key(ctl_ns)}
-    keys: list[str] = []  # publisher index -> key expression
+    keys: list[str] = []
     sources: list[Source] = []
     for path, s in zip(files, summaries):
         topics: dict[str, int] = {}
@@ -299,106 +318,138 @@ def run(args: argparse.Namespace) -> int:
         want = " ".join(args.topics) if args.topics else "(all)"
         if args.exclude:
             want += " without " + " ".join(args.exclude)
-        return _error(f"{', '.join(map(str, files))}: no channel matches {want} (channels: {known})")
-    start_ns = None if args.start is None else int(round(args.start * 1e9))
-    end_ns = None if args.end is None else int(round(args.end * 1e9))
-    starts = [s.start_ns for s in summaries if s.start_ns is not None]
-    ends = [s.end_ns for s in summaries if s.end_ns is not None]
-    first = start_ns if start_ns is not None else min(starts, default=0)
-    last = min(end_ns, max(ends, default=0)) if end_ns is not None else max(ends, default=0)
-    span = max(0.0, (last - first) / 1e9)
+        raise UserError(f"{', '.join(map(str, files))}: no channel matches {want} (channels: {known})")
+    return keys, sources
 
-    stop = StopFlag()
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        plan = build_plan(args)
+    except PlatoonError as exc:
+        return _error(str(exc))
     opts = BusOptions.from_args(args)
-    opts.namespace = ctl_ns
+    opts.namespace = plan.control_ns
     try:
         node = Node(opts, "replay")
     except Exception as exc:
         print(f"error: cannot join the bus: {exc}", file=sys.stderr)
         return 1
-    pubs: list[zenoh.Publisher] = []
-    ahead = keyboard = view = None
-    sent = 0
+    return play(plan, node)
+
+
+def play(plan: ReplayPlan, node: Node) -> int:
+    """Play `plan` on `node` until its end, a `stop` or a signal; closes the node."""
+    a, stop, err = plan.args, StopFlag(), Console(stderr=True)
     t_wall = time.monotonic()
     try:
-        for key in keys:
-            pubs.append(node.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK))
-        status_pub = node.publisher(control.status_key(ctl_ns))  # undeclared by node.close()
-        clock_pub = node.publisher(f"{ctl_ns}/sim/clock") if args.clock is not None else None
-        feed = None
-        if args.foxglove is not None:
-            try:
-                view = live_view.LiveView(*args.foxglove)
-            except RuntimeError as exc:
-                return _error(f"cannot serve Foxglove on {args.foxglove[0]}:{args.foxglove[1]}: {exc}")
-            feed = live_view.Feed(view, ctl_ns)
-            if not quiet:
-                err.print(f"live view for Foxglove on {view.url}", highlight=False)
-
-        def publish(item) -> None:
-            pubs[item.key].put(item.data)
-            if feed is not None:
-                feed(keys[item.key], item.log_ns, item.data)
-
-        timeline = Timeline(args.rate, first, paused=args.start_paused)
-        ahead = ReadAhead(lambda frm: merged(sources, frm if frm is not None else start_ns, end_ns), args.loop)
-        progress = Progress(TextColumn("[bold]replay[/]"), BarColumn(),
-                            TextColumn("{task.completed:.2f}/{task.total:.2f} s sim"),
-                            TextColumn("{task.fields[sent]} msgs"), TimeElapsedColumn(),
-                            console=err, disable=quiet or not err.is_terminal, transient=False)
-        task = progress.add_task("replay", total=span or 1.0, sent=0)
+        out = _Outputs(node, plan)
+    except Exception:
+        node.close()
+        raise
+    sent = 0
+    try:
+        if a.foxglove is not None:
+            out.open_view(err)
+        timeline = Timeline(a.rate, plan.first, paused=a.start_paused)
+        out.ahead = ReadAhead(lambda frm: merged(plan.sources, frm if frm is not None else plan.start_ns,
+                                                 plan.end_ns), a.loop)
+        progress, task = _progress(err, plan)
         player = Player(
-            ahead, timeline, publish, first, last, _period_ns(files[0]),
-            status=lambda msg: status_pub.put(codec.encode(msg)),
-            clock=(lambda msg: clock_pub.put(codec.encode(msg))) if clock_pub is not None else None,
-            clock_hz=args.clock,
-            progress=lambda log, n: progress.update(task, completed=min(span, max(0.0, (log - first) / 1e9)),
-                                                    sent=n))
+            out.ahead, timeline, out.publish, plan.first, plan.last, _period_ns(plan.files[0]),
+            status=lambda msg: out.status_pub.put(codec.encode(msg)),
+            clock=(lambda msg: out.clock_pub.put(codec.encode(msg))) if out.clock_pub is not None else None,
+            clock_hz=a.clock,
+            progress=lambda log, n: progress.update(
+                task, completed=min(plan.span, max(0.0, (log - plan.first) / 1e9)), sent=n))
+        out.listen(player, err)
+        out.wait_for_subscribers(a.wait, stop)
+        if a.delay and not stop:
+            stop.wait(a.delay)
+        with progress:
+            sent = player.run(stop)
+            progress.update(task, completed=plan.span or 1.0, sent=sent)
+        if out.ahead.error is not None:
+            return _error(f"reading the recording failed: {out.ahead.error}")
+    except PlatoonError as exc:
+        return _error(str(exc))
+    finally:
+        out.close()
+    if sent == 0 and not stop and not player.quit:
+        return _error(f"{', '.join(map(str, plan.files))}: no message of the selected channels between "
+                      f"{plan.first / 1e9:.3f} s and {plan.last / 1e9:.3f} s")
+    if not a.quiet:
+        source_ns, requested = plan.summaries[0].namespace, plan.requested_ns
+        err.print(f"replayed {sent} messages on {len(plan.keys)} channels in {time.monotonic() - t_wall:.1f} s"
+                  f"{' (interrupted)' if stop else ''}"
+                  + (f", namespace {escape(source_ns or '?')} -> {escape(requested)}"
+                     if requested and requested != source_ns else ""))
+    return 0
 
+
+def _progress(err: Console, plan: ReplayPlan):
+    progress = Progress(TextColumn("[bold]replay[/]"), BarColumn(),
+                        TextColumn("{task.completed:.2f}/{task.total:.2f} s sim"),
+                        TextColumn("{task.fields[sent]} msgs"), TimeElapsedColumn(),
+                        console=err, disable=plan.args.quiet or not err.is_terminal, transient=False)
+    return progress, progress.add_task("replay", total=plan.span or 1.0, sent=0)
+
+
+class _Outputs:
+    """Everything a replay declares or starts, closed together: publishers, the live view,
+    the keyboard and the read-ahead thread."""
+
+    def __init__(self, node: Node, plan: ReplayPlan):
+        self.node, self.keys = node, plan.keys
+        self.pubs = [node.session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
+                     for k in plan.keys]
+        self.status_pub = node.publisher(control.status_key(plan.control_ns))  # undeclared by node.close()
+        self.clock_pub = node.publisher(f"{plan.control_ns}/sim/clock") if plan.args.clock is not None else None
+        self.control_ns, self.foxglove, self.quiet = plan.control_ns, plan.args.foxglove, plan.args.quiet
+        self.view = self.feed = self.keyboard = self.ahead = None
+
+    def open_view(self, err: Console) -> None:
+        try:
+            self.view = live_view.LiveView(*self.foxglove)
+        except RuntimeError as exc:
+            raise UserError(f"cannot serve Foxglove on {self.foxglove[0]}:{self.foxglove[1]}: {exc}") from None
+        self.feed = live_view.Feed(self.view, self.control_ns)
+        if not self.quiet:
+            err.print(f"live view for Foxglove on {self.view.url}", highlight=False)
+
+    def publish(self, item) -> None:
+        self.pubs[item.key].put(item.data)
+        if self.feed is not None:
+            self.feed(self.keys[item.key], item.log_ns, item.data)
+
+    def listen(self, player: "Player", err: Console) -> None:
+        """Take commands from NS/replay/control and, on a terminal, the keyboard."""
         def on_control(data: bytes, key: str) -> None:
             try:
                 player.command(control.parse(data))
             except ValueError as exc:
                 print(f"warning: ignored a command on {key}: {exc}", file=sys.stderr)
 
-        node.subscribe(control.control_key(ctl_ns), None, on_control, raw=True, direct=False)
-        node.announce()  # NS/alive/replay/0: the control key is listened to from now on
+        self.node.subscribe(control.control_key(self.control_ns), None, on_control, raw=True, direct=False)
+        self.node.announce()  # NS/alive/replay/0: the control key is listened to from now on
         if control.Keyboard.available():
-            keyboard = control.Keyboard(player.command)
-            if not quiet:
+            self.keyboard = control.Keyboard(player.command)
+            if not self.quiet:
                 err.print(control.HELP, style="dim")
-        deadline = time.monotonic() + args.wait
+
+    def wait_for_subscribers(self, seconds: float, stop: StopFlag) -> None:
+        deadline = time.monotonic() + seconds
         while time.monotonic() < deadline and not stop:
-            if any(p.matching_status.matching for p in pubs):
+            if any(p.matching_status.matching for p in self.pubs):
                 break
             stop.wait(0.02)
-        if args.delay and not stop:
-            stop.wait(args.delay)
-        with progress:
-            sent = player.run(stop)
-            progress.update(task, completed=span or 1.0, sent=sent)
-        if ahead.error is not None:
-            return _error(f"reading the recording failed: {ahead.error}")
-    finally:
-        if keyboard is not None:
-            keyboard.close()
-        if ahead is not None:
-            ahead.close()
-        if view is not None:
-            view.close()
-        for p in pubs:
+
+    def close(self) -> None:
+        for thing in (self.keyboard, self.ahead, self.view):
+            if thing is not None:
+                thing.close()
+        for p in self.pubs:
             try:
                 p.undeclare()
             except Exception:
                 pass
-        node.close()
-    if sent == 0 and not stop and not player.quit:
-        return _error(f"{', '.join(map(str, files))}: no message of the selected channels between "
-                      f"{first / 1e9:.3f} s and {last / 1e9:.3f} s")
-    if not quiet:
-        source_ns = summaries[0].namespace
-        err.print(f"replayed {sent} messages on {len(keys)} channels in {time.monotonic() - t_wall:.1f} s"
-                  f"{' (interrupted)' if stop else ''}"
-                  + (f", namespace {escape(source_ns or '?')} -> {escape(requested)}"
-                     if requested and requested != source_ns else ""))
-    return 0
+        self.node.close()
