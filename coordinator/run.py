@@ -195,8 +195,8 @@ class Coordinator:
             return  # robots leaving after our stop are not failures
         with self.lock:
             self.summary.on_event(msg.kind, msg.robot)
-            if msg.kind == "rejected_totals":
-                self.rejected[msg.source] = dict(msg.counts)
+            if msg.kind == "rejected_totals":  # about the process whose key it came on, whatever it says
+                self.rejected[_speaker(self.node.keys, key)] = dict(msg.counts)
                 return
         if msg.kind == "rejected_message":
             self.rejects_printed += 1
@@ -228,6 +228,12 @@ class Coordinator:
                 entity.undeclare()
             except Exception:
                 pass
+
+
+def _speaker(keys, key: str) -> str:
+    """Who an event's key says spoke: `world`, `robot/2`, ... (the key, not the `source` field)."""
+    role, _, rid = keys.relative(key).removeprefix("events/").partition("/")
+    return f"{role}/{rid}" if role == "robot" else role
 
 
 def _child_connect(opts: BusOptions) -> list[str]:
@@ -510,6 +516,8 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
     missing = completeness.get("missing", {}) if completeness else {}
     if completeness and completeness.get("rejected_by_key"):
         coord.rejected.setdefault("recorder", completeness["rejected_by_key"])
+    if coord.node.rejected_by_key:  # the coordinator's own
+        coord.rejected["coordinator"] = dict(coord.node.rejected_by_key)
     if args.json:
         print(json.dumps({"scenario": sc.name, "contract_version": CONTRACT_VERSION,
                           "complete": coord.complete.is_set() and not interrupted,

@@ -479,7 +479,10 @@ class Node:
             self.reject(keystr, str(exc))
             return None
         if limits is not None:
-            why = limits.check(msg)
+            try:
+                why = limits.check(msg)
+            except Exception as exc:  # a check that cannot cope with a value: the message is bad
+                why = f"cannot be checked ({type(exc).__name__})"
             if why is not None:
                 self.reject(keystr, f"{kind.__name__}: {why}")
                 return None

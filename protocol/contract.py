@@ -35,13 +35,18 @@ def find(key: str) -> Channel | None:
     return None
 
 
+def _size(n: int) -> str:
+    return f"{n >> 20} MiB" if n >= 1 << 20 else f"{n >> 10} KiB"
+
+
 def _table() -> str:
-    rows = ["| key expression (under `NS/`) | message | publisher | subscribers | rate | versions |",
-            "| --- | --- | --- | --- | --- | --- |"]
+    rows = ["| key expression (under `NS/`) | message | publisher | subscribers | rate | versions | max bytes |",
+            "| --- | --- | --- | --- | --- | --- | --- |"]
     for ch in CHANNELS:
         name = f"`{ch.struct.__name__}`" if ch.struct else "-"
         vers = ", ".join(f"v{v}" for v in ch.versions)
-        rows.append(f"| `{ch.pattern}` | {name} | {ch.publisher} | {ch.subscribers} | {ch.rate} | {vers} |")
+        size = _size(ch.max_bytes) if ch.max_bytes else "-"
+        rows.append(f"| `{ch.pattern}` | {name} | {ch.publisher} | {ch.subscribers} | {ch.rate} | {vers} | {size} |")
     return "\n".join(rows)
 
 

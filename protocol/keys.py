@@ -13,6 +13,7 @@ from protocol import messages as m
 
 DEFAULT_NAMESPACE = "platoon"
 CONTRACT_VERSION = 2
+KB, MB = 1 << 10, 1 << 20
 
 
 @dataclass(frozen=True)
@@ -26,6 +27,7 @@ class Channel:
     rate: str
     doc: str
     versions: tuple[int, ...] = (1, 2)  # contract versions that use it
+    max_bytes: int = 0  # the largest payload a subscriber decodes (0: no data channel)
 
     @property
     def glob(self) -> str:
@@ -45,41 +47,43 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("config", None, "coordinator (queryable)", "every process, once at start-up", "on request",
             "The resolved scenario as JSON; its `contract_version` says which contract the run speaks."),
     Channel("sim/control", m.Control, "coordinator", "world, robots, recorder", "a few per run",
-            "start, pause, resume, stop."),
+            "start, pause, resume, stop.", max_bytes=KB),
     Channel("sim/clock", m.Clock, "world", "coordinator (progress), tools", "every 10th step and the last",
             "Simulation progress. v1 published it every step; in v2 every step's time is in "
-            "`robot/{id}/sensors` and `world/truth`, so the clock is only for progress displays."),
+            "`robot/{id}/sensors` and `world/truth`, so the clock is only for progress displays.", max_bytes=KB),
     Channel("robot/{id}/sensors", m.Sensors, "world", "robot {id}", "every step, per live robot",
             "True wheel angles (the encoder model is the robot's). v2 adds the robot's own camera "
             "fixes (`camera`) and the failed robots (`failed`), so a robot needs no other subscription "
-            "from the world."),
+            "from the world.", max_bytes=64 * KB),
     Channel("robot/{id}/state", m.State, "robot {id}", "world, its ring follower, recorder",
             "every step it answers", "v2: the torque command (after the limiter), the encoder pose "
-            "estimate and the controller status in one message.", versions=(2,)),
+            "estimate and the controller status in one message.", versions=(2,), max_bytes=4 * KB),
     Channel("robot/{id}/cmd", m.Cmd, "robot {id}", "world", "every step",
-            "v1 only: torque command (now part of `state`).", versions=(1,)),
+            "v1 only: torque command (now part of `state`).", versions=(1,), max_bytes=4 * KB),
     Channel("robot/{id}/pose", m.Pose, "robot {id}", "ring follower, recorder", "every step",
-            "v1 only: encoder pose estimate (now part of `state`).", versions=(1,)),
+            "v1 only: encoder pose estimate (now part of `state`).", versions=(1,), max_bytes=4 * KB),
     Channel("robot/{id}/status", m.Status, "robot {id}", "recorder", "every step",
-            "v1 only: controller status (now part of `state`).", versions=(1,)),
+            "v1 only: controller status (now part of `state`).", versions=(1,), max_bytes=4 * KB),
     Channel("robot/{id}/friction", m.FrictionObservation, "robot {id} (estimator.shared_map)",
             "every other robot, recorder", "a few per slide of its wheels",
             "v2, estimator.shared_map: where the robot measured the floor's friction while its wheels "
             "slid, and what it measured; the others add it to their friction map a few steps later "
-            "(robot_agent/friction_map.py).", versions=(2,)),
+            "(robot_agent/friction_map.py).", versions=(2,), max_bytes=4 * KB),
     Channel("world/truth", m.Truth, "world", "recorder, tools", "every step and the final state",
-            "The true state of every robot and wheel (forces, slip)."),
+            "The true state of every robot and wheel (forces, slip).", max_bytes=8 * MB),
     Channel("world/summary", m.WorldSummary, "world", "coordinator, recorder", "once, at the end",
             "v2: steps done, deadline misses, messages published per channel, failed robots.",
-            versions=(2,)),
+            versions=(2,), max_bytes=MB),
     Channel("camera/poses", m.CameraPoses, "world", "recorder, tools", "camera rate (30 Hz)",
             "Noisy overhead-camera poses of every robot. In v2 robots get their own fix in their "
-            "sensors instead."),
+            "sensors instead.", max_bytes=2 * MB),
     Channel("events/{role}/{id}", m.Event, "the process {role}/{id} (its own key only)", "coordinator, recorder",
             "rare", "Faults, failures, rejected input, start and end of the run. v2: one key per process, "
-            "so the key says who speaks (and under `--secure` nobody can speak for another).", versions=(2,)),
+            "so the key says who speaks (and under `--secure` nobody can speak for another).",
+            versions=(2,), max_bytes=64 * KB),
     Channel("events", m.Event, "anyone", "coordinator, recorder", "rare",
-            "v1 only: every process's events on one key (now `events/{role}/{id}`).", versions=(1,)),
+            "v1 only: every process's events on one key (now `events/{role}/{id}`).", versions=(1,),
+            max_bytes=64 * KB),
     Channel("alive/{role}/{id}", None, "every process (liveliness token)", "everyone", "while alive",
             "role is world, robot, recorder, coordinator; id 0 except for robots."),
     Channel("ready/{role}/{id}", None, "every process (liveliness token)", "coordinator", "from start-up",
@@ -87,6 +91,9 @@ CHANNELS: tuple[Channel, ...] = (
 )
 
 BY_PATTERN = {ch.pattern: ch for ch in CHANNELS}
+#: struct -> the largest payload of it a decoder reads (a truth of 10,000 robots is ~6 MB)
+MAX_BYTES: dict[type, int] = {ch.struct: ch.max_bytes for ch in CHANNELS if ch.struct is not None}
+DEFAULT_MAX_BYTES = 64 * KB  # any other payload a process decodes (a key outside the contract)
 #: glob (relative to the namespace) -> struct of every data channel, any version.
 MESSAGE_TYPES: dict[str, type] = {ch.glob: ch.struct for ch in CHANNELS if ch.struct is not None}
 

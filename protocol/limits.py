@@ -15,6 +15,7 @@ MAX_POSITION = 1e4  # m: a pose further than this from the origin is not a pose 
 MAX_WHEEL_ANGLE = 1e8  # rad: ~1e7 wheel turns
 MAX_COUNTS = 1 << 48
 MAX_TEXT = 4096
+MAX_CAMERA_RATE = 1000  # Hz: no camera of a run gives more frames than this
 
 
 @dataclass(frozen=True)
@@ -77,7 +78,8 @@ class RunLimits:
                 or (None if abs(s.encoder_r) < MAX_COUNTS and abs(s.encoder_l) < MAX_COUNTS
                     else "encoder counts out of range")
                 or (None if 0 <= s.mu_estimate <= 10 else f"mu_estimate {s.mu_estimate:g} is not a friction coefficient")
-                or (None if s.seq >= 0 else f"seq {s.seq} < 0"))
+                or (None if 0 <= s.seq <= self.steps else f"seq {s.seq} is outside this run (a robot "
+                    f"publishes at most one state per step, 0..{self.steps})"))
 
     def _sensors(self, s: m.Sensors) -> str | None:
         err = self._step(s.step, s.t)
@@ -123,8 +125,9 @@ class RunLimits:
         err = self._time("t", c.t) or self._time("t_capture", c.t_capture)
         if err:
             return err
-        if c.frame < 0 or c.seq < 0:
-            return f"frame {c.frame} / seq {c.seq} < 0"
+        most = int((self.end_t + self.slack_s) * MAX_CAMERA_RATE)
+        if not (0 <= c.frame <= most and 0 <= c.seq <= most):
+            return f"frame {c.frame} / seq {c.seq} is outside this run (0..{most})"
         if c.t_capture > c.t + 1e-9:
             return f"t_capture {c.t_capture!r} is after t {c.t!r}"
         for r in c.robots:

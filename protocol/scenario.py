@@ -13,6 +13,7 @@ from typing import Any, ClassVar, Literal
 import msgspec
 
 from protocol import ranges
+from protocol.files import NotARegularFile, read_bounded
 from protocol.params import RobotParams
 
 
@@ -398,17 +399,19 @@ def load(path: str | Path, overrides: list[str] = (), seed: int | None = None) -
     """Read, override and validate a scenario file."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(read_bounded(path, 1 << 20).decode("utf-8"))
     except FileNotFoundError:
         raise ScenarioError(f"scenario file not found: {path}") from None
-    except IsADirectoryError:
-        raise ScenarioError(f"scenario `{path}` is a directory, not a TOML file") from None
+    except NotARegularFile as exc:
+        raise ScenarioError(f"scenario {exc} (a scenario is a TOML file)") from None
     except UnicodeDecodeError:
         raise ScenarioError(f"scenario `{path}` is not a text (UTF-8 TOML) file") from None
     except OSError as exc:
         raise ScenarioError(f"cannot read the scenario `{path}`: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:  # (a RecursionError: nested too deeply)
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    if not data:  # an empty file is a mistake, not a wish for the defaults
+        raise ScenarioError(f"{path}: the scenario file is empty (a scenario sets at least its `name`)")
     data = apply_overrides(data, list(overrides))
     if seed is not None:
         data.setdefault("sim", {})["seed"] = seed
@@ -427,7 +430,7 @@ def contract_version(data: bytes) -> int:
     """The contract version a resolved scenario names (1 when it names none: v1 runs)."""
     try:
         value = msgspec.json.decode(data)
-    except msgspec.DecodeError:
+    except (msgspec.DecodeError, RecursionError):
         return 1
     v = value.get("contract_version", 1) if isinstance(value, dict) else 1
     return v if isinstance(v, int) else 1
@@ -439,8 +442,8 @@ def from_json(data: bytes) -> Scenario:
         if isinstance(value, dict):
             value.pop("contract_version", None)
         return msgspec.convert(value, Scenario)
-    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise ScenarioError(f"resolved scenario: {exc}") from None
+    except Exception as exc:  # ValidationError, DecodeError, a check's ValueError, RecursionError
+        raise ScenarioError(f"resolved scenario: {str(exc)[:300]}") from None
 
 
 def expected_processes(sc: Scenario) -> list[str]:

@@ -131,15 +131,36 @@ def from_metadata(metadata: dict[str, dict[str, str]]) -> dict | None:
     import json
 
     md = metadata.get("completeness")
-    if not md:
+    if not md or not isinstance(md, dict):
         return None
     out = {}
     for k, v in md.items():
         try:
             out[k] = json.loads(v)
-        except ValueError:
+        except (ValueError, TypeError, RecursionError):
             out[k] = v
+        if k in _SHAPES and not _SHAPES[k](out[k]):
+            out[k] = None if k != "complete" else False  # garbage: not trusted, never a crash
+    if not isinstance(out.get("complete"), bool):
+        out["complete"] = False
     return out
+
+
+def _counts(v) -> bool:
+    return isinstance(v, dict) and all(isinstance(k, str) and type(n) is int for k, n in v.items())
+
+
+def _ranges(v) -> bool:
+    return isinstance(v, list) and all(isinstance(r, list) and len(r) == 2
+                                       and all(type(x) is int for x in r) for r in v)
+
+
+#: the type of each field of a completeness report (a garbage value is dropped)
+_SHAPES = {"missing": _counts, "rejected_by_key": _counts, "missing_truth_steps": _ranges,
+           "missing_total": lambda v: type(v) is int, "rejected": lambda v: type(v) is int,
+           "deadline_misses": lambda v: v is None or type(v) is int,
+           "complete": lambda v: type(v) is bool, "run_complete": lambda v: type(v) is bool,
+           "world_summary": lambda v: type(v) is bool}
 
 
 def contract_version(metadata: dict[str, dict[str, str]]) -> int:

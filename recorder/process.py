@@ -25,7 +25,7 @@ import msgspec
 
 from protocol import codec
 from protocol.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread, zenoh_log_to_stdout
-from protocol.keys import CONTRACT_VERSION, Keys
+from protocol.keys import CONTRACT_VERSION, DEFAULT_MAX_BYTES, Keys, channel_for
 from protocol.limits import RunLimits
 from protocol.messages import Control, Event, WorldSummary
 from protocol.shell import settle_memory, watch_coordinator
@@ -57,10 +57,12 @@ def _finite_number(value) -> bool:
 class _Route:
     """Per key: its type, whether it is recorded, and what to do with its messages."""
 
-    __slots__ = ("kind", "keep", "needed", "rid", "name", "schema", "has_t", "complete", "derive", "last")
+    __slots__ = ("kind", "keep", "needed", "rid", "name", "schema", "has_t", "complete", "derive", "last",
+                 "old")
 
     def __init__(self, kind, keep: bool):
         self.kind, self.keep, self.needed, self.rid = kind, keep, False, None
+        self.old = False  # a channel of an earlier contract only: nobody in a live v2 run sends it
         self.name, self.schema, self.has_t = "", None, False
         self.complete = self.derive = None
         self.last = False  # the stop or the world's summary: the recorder acts on it
@@ -128,6 +130,7 @@ class Recorder:
             route.complete = self.completeness.handler(key, kind)
             route.derive = self.deriver.handler(key, kind) if self.deriver is not None else None
             route.last = issubclass(kind, (Control, WorldSummary))
+            route.old = not channel_for(self.keys.relative(key)).current
         if len(self._routes) < MAX_ROUTES:
             self._routes[key] = route
         return route
@@ -151,10 +154,17 @@ class Recorder:
         return kind in (Control, WorldSummary) or (self.deriver is not None and kind in DERIVED_FROM)
 
     def on_batch(self, batch: list[tuple[str, bytes, int]]) -> None:
+        """Every message of a batch: one that cannot be handled is rejected alone (never the
+        batch with it); a failing write (a full disk) is raised, for the process to report."""
         with self.writer.lock:
             one = self._on_message
             for key, data, wall_ns in batch:
-                one(key, data, wall_ns)
+                try:
+                    one(key, data, wall_ns)
+                except OSError:
+                    raise
+                except Exception as exc:  # a bug or a hostile payload: count it, keep the rest
+                    self._reject(key, f"could not be handled: {type(exc).__name__}", data, wall_ns)
 
     def on_message(self, key: str, data: bytes, wall_ns: int | None = None) -> None:
         with self.writer.lock:
@@ -183,6 +193,9 @@ class Recorder:
             rid = route.rid
             if rid is not None and not 1 <= rid <= limits.robots:
                 self._reject(key, f"no robot {rid} in this run (1..{limits.robots})", data, wall_ns)
+                return
+            if route.old:  # forged: it would only make "steps missing" on channels nobody uses
+                self._reject(key, f"a contract v1 channel in a v{CONTRACT_VERSION} run", data, wall_ns)
                 return
         try:
             msg = codec.decode(data, kind)
@@ -226,8 +239,15 @@ class Recorder:
         if not w.has_channel(key) and self.unknown_keys >= MAX_UNKNOWN_KEYS:
             self._reject(key, f"more than {MAX_UNKNOWN_KEYS} keys outside the contract", data, wall_ns)
             return
+        if len(data) > DEFAULT_MAX_BYTES:
+            self._reject(key, f"{len(data)} bytes on a key outside the contract (limit {DEFAULT_MAX_BYTES})",
+                         data, wall_ns)
+            return
         try:
             value = _json_any.decode(data)
+        except RecursionError:
+            self._reject(key, "no known type and nested too deeply", data, wall_ns)
+            return
         except (msgspec.DecodeError, ValueError) as exc:
             self._reject(key, f"no known type and not valid JSON: {exc}", data, wall_ns)
             return
