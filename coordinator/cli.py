@@ -10,6 +10,7 @@ import sys
 
 from protocol.argtypes import bounded
 from protocol.bus import BusOptionError, add_bus_args
+from protocol.orphans import die_with_parent
 
 EPILOG = """\
 examples:
@@ -161,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     from protocol.scenario import ScenarioError
 
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in PROCESS_ROLES + ("record",):
+        die_with_parent()  # a child of `platoon run`: never outlive it
     fast = argv and argv[0] in PROCESS_ROLES and not any(a in ("-h", "--help") for a in argv)
     parser = _role_parser(argv[0]) if fast else build_parser()
     args = parser.parse_args(argv[1:] if fast else argv)

@@ -65,7 +65,7 @@ class Launcher:
         name = f"{role}-{rid}" if role == "robot" else role
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "w")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", PLATOON_PARENT_PID=str(os.getpid()))  # protocol/orphans.py
         proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                 start_new_session=True)
         log.close()

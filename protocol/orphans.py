@@ -1,0 +1,49 @@
+"""A child of `platoon run` dies with it, at any moment, start-up included.
+
+The coordinator names itself in PLATOON_PARENT_PID; the child asks Linux for SIGTERM when
+its parent goes (prctl PR_SET_PDEATHSIG, through ctypes), checks that the parent has not
+gone already (it may die before the child got this far), and keeps a watchdog thread that
+notices a changed parent on any system and makes sure the process is gone DEADLINE_S
+later even if its shutdown hangs. The liveliness token the children also watch is only a
+second path: a forger holding a token open can no longer keep them alive.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+ENV_PARENT = "PLATOON_PARENT_PID"
+PR_SET_PDEATHSIG = 1
+POLL_S = 0.25  # how often the watchdog looks at the parent
+DEADLINE_S = 10.0  # after the parent's death: time to finish cleanly (the recorder closes its file)
+
+
+def parent_death_signal(sig: int = signal.SIGTERM) -> bool:
+    """Ask the kernel for `sig` when the parent dies (Linux only; False elsewhere)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(POLL_S)
+    os.kill(os.getpid(), signal.SIGTERM)  # (again, harmlessly, after PDEATHSIG's own)
+    time.sleep(DEADLINE_S)
+    os._exit(1)
+
+
+def die_with_parent() -> None:
+    """For a child started by the coordinator (PLATOON_PARENT_PID set): end with it."""
+    try:
+        parent = int(os.environ.get(ENV_PARENT, ""))
+    except ValueError:
+        return
+    parent_death_signal()
+    threading.Thread(target=_watch, args=(parent,), name="parent watchdog", daemon=True).start()
