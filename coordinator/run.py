@@ -24,6 +24,7 @@ from protocol.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
 from protocol.faults import FaultSchedule
 from protocol.limits import RunLimits
 from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
+from coordinator.ending import SummaryGate, recording_fault
 from recorder.summary import RunSummary, results_table, table_title
 
 MAX_PRINTED_REJECTS = 5
@@ -91,6 +92,7 @@ class Coordinator:
         self.step = 0
         self.t = 0.0
         self.world_summary: WorldSummary | None = None
+        self.gate = SummaryGate(sc.sim.steps)  # a summary is the end only when it fits the clock
         self.final_clock_at: float | None = None  # monotonic time the last step's clock came
         self.complete = threading.Event()
         self.changed = threading.Event()
@@ -145,22 +147,34 @@ class Coordinator:
             return
         with self.lock:
             self.step, self.t = msg.step, msg.t
+            self.gate.on_clock(msg.step)
         if msg.step >= self.sc.sim.steps and self.final_clock_at is None:
             self.final_clock_at = time.monotonic()
         self.changed.set()
 
     def summary_overdue(self, now: float) -> bool:
         """The last step's clock came SUMMARY_GRACE ago and the world's summary did not:
-        the run is over without it (the world died at its very end)."""
-        if self.final_clock_at is not None and now - self.final_clock_at > SUMMARY_GRACE:
+        the run is over without it (the world died at its very end: its ready token is gone)."""
+        with self.lock:
+            world_gone = "world/0" not in self.alive
+        if self.final_clock_at is not None and now - self.final_clock_at > SUMMARY_GRACE and world_gone:
             self.complete.set()
         return self.complete.is_set()
 
     def on_world_summary(self, msg: WorldSummary, key: str) -> None:
         with self.lock:
-            self.world_summary = msg
-            self.step, self.t = msg.step, msg.t
-        if msg.complete:
+            self.gate.on_summary(msg, time.monotonic())
+
+    def take_summary(self, now: float) -> None:
+        """The pending world summary, once it fits the clock (else it is a rejection)."""
+        with self.lock:
+            msg, why = self.gate.decide(now)
+            if msg is not None:
+                self.world_summary = msg
+                self.step, self.t = msg.step, msg.t
+        if why is not None:
+            self.node.reject(self.node.keys.summary, f"WorldSummary: {why}")
+        if msg is not None and msg.complete:
             self.complete.set()
 
     def on_batch(self, batch: list) -> None:
@@ -434,6 +448,7 @@ def run(args) -> int:
             task = progress.add_task("run", total=steps, simt="")
             while not stop and not coord.complete.wait(0.1):
                 coord.poll_clock()
+                coord.take_summary(time.monotonic())
                 if coord.summary_overdue(time.monotonic()):
                     break
                 with coord.lock:
@@ -453,6 +468,7 @@ def run(args) -> int:
                             console.print(f"[red]error[/] the {c.name} process exited "
                                           f"(status {c.proc.returncode}); its log ends:\n{c.tail()}")
                             stop.set()
+            coord.take_summary(time.monotonic() + 1.0)  # one that came last: past its settling
             progress.update(task, completed=min(coord.step, steps))
         coord.run_wall_s = time.monotonic() - coord.started_at
         now = cpu_by_role(launcher)
@@ -502,10 +518,12 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
     from protocol.keys import CONTRACT_VERSION
 
     summary = coord.summary
-    completeness = None
+    completeness = fault = None
     if record and not args.attach:
         summary = _summary_from_file(coord, record_path, console)
         completeness = _completeness(record_path)
+        rec = next((c for c in launcher.children if c.role == "record"), None) if launcher else None
+        fault = recording_fault(rec.proc.returncode if rec else None, rec.tail(20) if rec else "", completeness)
     crashed = [c for c in (launcher.children if launcher else [])
                if c.proc.returncode not in (0, None) and not (c.role == "robot" and summary.robots[c.rid].failed)]
     for c in crashed:
@@ -520,7 +538,8 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
         coord.rejected["coordinator"] = dict(coord.node.rejected_by_key)
     if args.json:
         print(json.dumps({"scenario": sc.name, "contract_version": CONTRACT_VERSION,
-                          "complete": coord.complete.is_set() and not interrupted,
+                          "complete": coord.complete.is_set() and not interrupted and fault is None,
+                          "recording_fault": fault,
                           "steps": coord.step, "run_wall_s": coord.run_wall_s, "run_cpu_s": coord.run_cpu_s,
                           "cpu_by_role": coord.cpu_by_role,
                           "startup_s": coord.startup_s, "deadline_misses": deadline_misses,
@@ -548,6 +567,16 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
         if record:
             out.print("recording: made by the attached recorder" if args.attach else f"recording: {record_path.resolve()}",
                       highlight=False)
+    code = _status(coord, summary, [c for c in crashed if fault is None or c.role != "record"], interrupted, console)
+    if fault is not None:  # the last line says why the file is not the whole run
+        where = "" if str(record_path) in fault else f" ({record_path})"
+        console.print(f"[red]recording incomplete[/]: {fault}{where}", highlight=False, soft_wrap=True)
+        return code or 1
+    return code
+
+
+def _status(coord, summary, crashed, interrupted, console) -> int:
+    """The exit status, with the line that explains a non-zero one."""
     if coord.crashed_services:
         console.print(f"[red]failed components[/]: {', '.join(coord.crashed_services)}")
         return 1
@@ -558,6 +587,7 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
         status = {f"robot {c.rid}": c.proc.returncode for c in crashed if c.role == "robot"}
         names = sorted(f"{n} (exit status {status[n]})" if n in status else n
                        for n in {f"robot {r.id}" for r in summary.robots.values() if r.failed})
+        names += [f"{c.name} (exit status {c.proc.returncode}; log {c.log_path})" for c in crashed if c.role != "robot"]
         console.print(f"[red]failed components[/]: {', '.join(names) or 'see the log above'}")
         return 1
     return 0

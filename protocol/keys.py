@@ -14,6 +14,7 @@ from protocol import messages as m
 DEFAULT_NAMESPACE = "platoon"
 CONTRACT_VERSION = 2
 KB, MB = 1 << 10, 1 << 20
+CLOCK_EVERY = 10  # steps between the world's `sim/clock` messages (and the last step's)
 
 
 @dataclass(frozen=True)

@@ -361,6 +361,7 @@ class RecorderProcess:
         self._sub = None
         self._started_wall = datetime.now(timezone.utc)
         self.scenario_name: str | None = None
+        self.write_error: str | None = None  # the first batch that could not be written: why
 
     def start(self) -> None:
         keys = self.node.keys
@@ -372,6 +373,8 @@ class RecorderProcess:
                 rec.on_batch(batch)
             except Exception as exc:  # disk full, ...: say so (a few times), keep the process alive
                 failures[0] += 1
+                if self.write_error is None:
+                    self.write_error = write_error_text(self.out, exc)
                 if failures[0] <= 3:
                     self.log(f"recorder: error: could not record {len(batch)} message(s): {exc}", file=sys.stderr)
 
@@ -443,6 +446,15 @@ class RecorderProcess:
             finally:
                 self.node.close()
         return report
+
+
+def write_error_text(path: Path, exc: BaseException) -> str:
+    """One line for a failed write: a full disk is named as such, with the path."""
+    import errno
+
+    if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
+        return f"disk full writing {path}"
+    return f"cannot write {path}: {getattr(exc, 'strerror', None) or exc}"
 
 
 def _expected_from_config(data: bytes) -> list[str]:
@@ -555,7 +567,14 @@ def run(args: argparse.Namespace) -> int:
                 break
             stop.wait(0.05)
     finally:
-        report = proc.finish()
+        try:
+            report = proc.finish()
+        except OSError as exc:  # the end of the file could not be written (a full disk)
+            proc.write_error = proc.write_error or write_error_text(out, exc)
+            report = {}
+    if proc.write_error:  # the one line the coordinator shows as the run's cause
+        log(f"recorder: error: {proc.write_error}; the recording is incomplete", file=sys.stderr)
+        return 1
     counts = proc.writer.counts
     paths = getattr(proc.writer, "paths", None)
     files = ", ".join(map(str, paths)) if paths is not None else str(out)

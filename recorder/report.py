@@ -21,6 +21,7 @@ from protocol import codec
 from protocol.keys import Keys
 from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Event, FrictionObservation, Pose, State, Status, Truth
 from protocol.scenario import Scenario, ScenarioError, from_json
+from recorder.completeness import contract_version
 from recorder import integrity, reader
 from recorder.reader import RecordingError
 from recorder.summary import RunSummary, results_table, table_title
@@ -248,6 +249,8 @@ def load_run(path: str | Path) -> RunData:
     decoded: list[tuple[str, int, object]] = []
     rejected = 0
     events_glob = f"{keys.events}/*/*"  # v2: one events key per process
+    # the world speaks on events/world/0 (v2); v1's shared key is the world's only in a v1 file
+    world_keys = (keys.event("world"),) + ((keys.events,) if contract_version(s.metadata) < 2 else ())
     for topic, _log, _pub, payload in reader.iter_messages(p, [truth_topic, camera_topic, events_topic, events_glob,
                                                                 pose_glob, status_glob, state_glob,
                                                                 friction_glob]):
@@ -258,7 +261,7 @@ def load_run(path: str | Path) -> RunData:
                 decoded.append(("camera", 0, codec.decode(payload, CameraPoses)))
             elif keys.is_events(topic):
                 ev = codec.decode(payload, Event)
-                if ev.kind in WORLD_EVENT_KINDS and topic not in (keys.event("world"), keys.events):
+                if ev.kind in WORLD_EVENT_KINDS and topic not in world_keys:
                     rejected += 1  # a failure or an abort claimed by someone else than the world
                     continue
                 decoded.append(("event", 0, ev))

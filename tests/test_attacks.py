@@ -57,3 +57,77 @@ def test_deeply_nested_messages_crash_nothing_and_change_no_truth(tmp_path):
     assert rejected.get("coordinator"), "the coordinator counts its own rejections"
     assert sum(rejected.get("recorder", {}).values()) >= sent // 2, rejected
     assert sum(rejected.get("world", {}).values()) >= sent // 8, rejected  # robot 2's state key
+
+
+def _forged(ns: str, steps: int) -> list[tuple[str, dict]]:
+    dt = 0.01
+    state = {"step": 0, "t": 0.0, "tau_r": 0.0, "tau_l": 0.0, "x": 0.0, "y": 0.0, "phi": 0.0, "v": 0.0,
+             "omega": 0.0, "tau_r_raw": 0.0, "tau_l_raw": 0.0, "tau_limit": 0.09, "saturated_r": False,
+             "saturated_l": False, "encoder_r": 0, "encoder_l": 0, "x_e": 0.0, "y_e": 0.0, "phi_e": 0.0,
+             "mu_estimate": 0.2, "seq": 10**15}
+    failed = {"t": 1.0, "source": "world", "level": "error", "kind": "robot_failed", "message": "forged",
+              "robot": 2, "step": 100}
+    return [
+        ("world/summary", {"step": steps, "t": steps * dt, "steps": steps, "complete": True, "mode": "lockstep"}),
+        ("world/summary", {"step": 101, "t": 1.01, "steps": steps, "complete": False, "mode": "lockstep"}),
+        ("events", failed),  # v1's shared events key
+        ("robot/2/state", state),
+        ("robot/2/cmd", {"step": 5, "t": 0.05, "tau_r": 0.0, "tau_l": 0.0}),  # v1 only
+        ("robot/3/pose", {"step": 5, "t": 0.05, "x": 0.0, "y": 0.0, "phi": 0.0, "v": 0.0, "omega": 0.0}),
+    ]
+
+
+def test_a_forged_end_failure_or_seq_changes_nothing_of_the_end(tmp_path):
+    run = Run(tmp_path, "paper-platoon", *SETS, seed=5)
+    steps = 400
+    forged = [(k, json.dumps(m).encode()) for k, m in _forged(run.namespace, steps)]
+
+    def send(session, ns) -> int:
+        for key, payload in forged:
+            session.put(f"{ns}/{key}", payload)
+        time.sleep(0.04)
+        return len(forged)
+
+    sent = _attack(run, send)
+    code, result, err = run.wait(timeout=180)
+    assert sent >= 6 * 5, sent
+    assert code == 0, err
+    assert result["complete"] and result["steps"] == steps, (result["steps"], err)
+    assert not any(r["failed"] for r in result["robots"]), result["robots"]
+    assert result["missing"] == {}, result["missing"]
+    assert sum(result["rejected"]["coordinator"].values()) >= 2, result["rejected"]  # the two summaries
+    import subprocess
+    import sys
+    info = subprocess.run([sys.executable, "-m", "coordinator.cli", "info", str(run.mcap), "--json"],
+                          capture_output=True, text=True, timeout=60)
+    described = json.loads(info.stdout)
+    assert described["integrity"]["steps_missing"] == [], described["integrity"]  # no "steps missing" on v1 keys
+    topics = {c["topic"] for c in described["channels"]}
+    assert f"{run.namespace}/robot/2/cmd" not in topics and f"{run.namespace}/events" not in topics
+
+
+def test_a_file_that_cannot_grow_makes_the_run_incomplete_and_says_why(tmp_path):
+    """A full disk, as the recorder sees it: every write past 300 kB fails (RLIMIT_FSIZE, with
+    SIGXFSZ ignored, gives EFBIG where a full disk gives ENOSPC: the same path)."""
+    import resource
+    import signal
+    import subprocess
+
+    from coordinator.harness import run_command
+    from tests.runtime_helpers import ROOT, free_port
+
+    def limit_file_size() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
+
+    port = free_port()
+    mcap = tmp_path / "full.mcap"
+    args = run_command("paper-platoon", f"tcp/127.0.0.1:{port}", f"t{port}", mcap, tmp_path / "logs",
+                       sets=SETS, seed=1)
+    proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=180, preexec_fn=limit_file_size)
+    result = json.loads([line for line in proc.stdout.splitlines() if line.startswith("{")][-1])
+    assert proc.returncode == 1, proc.stderr
+    assert result["complete"] is False and "cannot write" in result["recording_fault"], result
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("recording incomplete") and str(mcap) in last, proc.stderr
+    assert "Traceback" not in (tmp_path / "logs" / "record.log").read_text()

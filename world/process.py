@@ -16,6 +16,7 @@ import numpy as np
 
 from protocol import codec
 from protocol.bus import Node, StopFlag
+from protocol.keys import CLOCK_EVERY
 from protocol.limits import RunLimits
 from protocol.messages import CameraFix, Clock, Control, Sensors, State, WorldSummary
 from protocol.scenario import Scenario
@@ -28,7 +29,6 @@ from world.truth import camera_message, truth_message
 TOKEN_GRACE = 0.3  # s between a robot's token going and the robot being failed
 STATE_QUEUE_PER_ROBOT = 64  # real time: states queued per robot between two ticks before the oldest drop
 QUEUE_POLL = 0.0005  # s between looks at the queued states while real time awaits step 0's answers
-CLOCK_EVERY = 10  # steps between `sim/clock` messages (progress only; every message carries t)
 
 
 class WorldProcess:
