@@ -141,6 +141,7 @@ def from_metadata(metadata: dict[str, dict[str, str]]) -> dict | None:
             out[k] = v
         if k in _SHAPES and not _SHAPES[k](out[k]):
             out[k] = None if k != "complete" else False  # garbage: not trusted, never a crash
+            out.setdefault("garbage", []).append(k)
     if not isinstance(out.get("complete"), bool):
         out["complete"] = False
     return out

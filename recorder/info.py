@@ -158,6 +158,9 @@ def _recover(src: str, dst: str) -> int:
     except RecordingError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if rec.messages == 0:  # nothing of it was intact: not a recovery
+        print(f"error: nothing intact to recover in {src} ({dst} holds no message)", file=sys.stderr)
+        return 1
     dropped = f", dropped {rec.chunks_dropped} corrupt chunk(s)" if rec.chunks_dropped else ""
     salvaged = (f", {rec.salvaged_from_cut_chunk} of them from the cut last chunk"
                 if rec.salvaged_from_cut_chunk else "")
@@ -182,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
     if raw is not None:
         try:
             scenario = json.loads(raw)
-        except ValueError:
+        except (ValueError, RecursionError):
             scenario = {"name": "(unreadable scenario metadata)"}
         if not isinstance(scenario, dict):
             scenario = {"name": "(unreadable scenario metadata)"}
@@ -193,6 +196,11 @@ def run(args: argparse.Namespace) -> int:
         if not console.is_terminal:
             console = Console(width=120)
         print_info(s, scenario, console, integ)
+    garbage = (from_metadata(s.metadata) or {}).get("garbage")
+    if garbage:  # not the recorder's report: the file's account of itself cannot be trusted
+        print(f"error: {args.file}: its completeness metadata is not a recorder's report "
+              f"(bad {', '.join(map(str, garbage))[:200]})", file=sys.stderr)
+        return 1
     return 1 if integ.damaged else 0
 
 

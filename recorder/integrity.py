@@ -36,6 +36,7 @@ from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Header, M
                           Schema)
 from mcap.stream_reader import StreamReader, breakup_chunk
 
+from recorder import bounded
 from recorder.reader import MAGIC, RecordingError, _open, is_internal
 
 try:
@@ -239,15 +240,7 @@ def _partial_chunk(content: bytes) -> list:
         rest = content[stream.count:]
     except _RECORD_ERRORS:
         return []
-    if compression == "zstd" and zstandard is not None:
-        try:
-            raw = zstandard.ZstdDecompressor().decompressobj().decompress(rest)
-        except zstandard.ZstdError:
-            return []
-    elif compression == "":
-        raw = rest
-    else:
-        return []
+    raw = bounded.partial(rest, compression)
     records, pos = [], 0
     while pos + 9 <= len(raw):
         (length,) = struct.unpack_from("<Q", raw, pos + 1)
@@ -397,10 +390,10 @@ def recover(src: str | Path, dst: str | Path) -> Recovered:
     from mcap.writer import CompressionType, Writer
 
     src, dst = Path(src), Path(dst)
+    _open(src).close()  # first: a path that is no file (a symlink loop, a FIFO) is refused here
     if src.resolve() == dst.resolve():
         raise RecordingError(f"{dst}: --recover needs a new file, not the damaged one itself")
     result = Integrity(path=src, size=src.stat().st_size)
-    _open(src).close()
     schemas: dict[int, Schema] = {}
     channel_map: dict[int, int] = {}
     schema_map: dict[int, int] = {0: 0}

@@ -18,7 +18,11 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
+from protocol.files import NotARegularFile, regular_file
+from recorder import bounded
 from recorder.mcap_writer import LIVELINESS_SUFFIX, REJECTED_SUFFIX
+
+bounded.install()  # no reader of a recording decompresses a chunk without a bound
 
 MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 
@@ -102,10 +106,12 @@ class RecordingSummary:
 
 def _open(path: str | Path) -> io.BufferedReader:
     p = Path(path)
-    if not p.exists():
-        raise RecordingError(f"{p}: no such file")
-    if p.is_dir():
-        raise RecordingError(f"{p}: is a directory, not an MCAP recording")
+    try:
+        regular_file(p)  # before opening: a FIFO would block, a device never end
+    except FileNotFoundError:
+        raise RecordingError(f"{p}: no such file") from None
+    except NotARegularFile as exc:
+        raise RecordingError(f"{exc}, not an MCAP recording") from None
     try:
         f = open(p, "rb")
     except OSError as exc:
@@ -121,7 +127,7 @@ def _open(path: str | Path) -> io.BufferedReader:
 
 def _records(f) -> Iterator[object]:
     """Records in file order (chunks broken up); stops quietly where the file is cut."""
-    it = StreamReader(f, skip_magic=False, record_size_limit=1 << 32).records
+    it = StreamReader(f, skip_magic=False, record_size_limit=bounded.MAX_CHUNK_BYTES).records
     while True:
         try:
             rec = next(it)
