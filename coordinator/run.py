@@ -373,6 +373,11 @@ def run(args) -> int:
                         + ("give it to the `platoon record` you start (--attach starts none)" if args.attach
                            else "run with the recorder (drop --no-record / recorder.enabled=false)"))
     external = external_mod.check(args.external_robots, sc.robots.count, args.attach)
+    if not args.attach:  # before anything starts: a run that cannot fit is refused, naming the limit
+        from coordinator import capacity
+        why = capacity.refusal(sc.robots.count - len(external), sc.recorder.enabled, capacity.machine_memory())
+        if why:
+            raise UserError(why)
     opts = BusOptions.from_args(args)
     if not args.attach and not opts.listen:
         opts.listen = [DEFAULT_ENDPOINT]

@@ -1,0 +1,44 @@
+"""Sizes within the machine: a run that cannot fit in memory is refused before anything
+starts, naming the limit; an empty scenario file is an error, not the defaults."""
+from __future__ import annotations
+
+import subprocess
+
+from coordinator import capacity
+from tests.conftest import ROOT, platoon_cmd
+
+
+def _platoon(*args: str, cwd=ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run(platoon_cmd(*args), cwd=cwd, capture_output=True, text=True, timeout=60)
+
+
+def test_a_run_too_large_for_the_machine_is_refused_in_one_line_before_it_starts(tmp_path):
+    proc = _platoon("run", "paper-platoon", "--set", "robots.count=10000", "--log-dir", str(tmp_path / "logs"),
+                    "--record", str(tmp_path / "r.mcap"))
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "GiB of memory" in lines[0] and "at most" in lines[0], proc.stderr
+    assert not (tmp_path / "logs").exists() and not (tmp_path / "r.mcap").exists()  # nothing started
+
+
+def test_the_memory_rule():
+    gib = 1 << 30
+    assert capacity.refusal(30, True, 24 * gib) is None
+    assert "at most" in capacity.refusal(1000, True, 24 * gib)
+    assert capacity.refusal(10, True, None) is None  # unknown memory: not refused
+
+
+def test_the_machine_memory_takes_a_container_limit(tmp_path):
+    meminfo, cgroup = tmp_path / "meminfo", tmp_path / "memory.max"
+    meminfo.write_text("MemTotal:       24683764 kB\n")
+    cgroup.write_text("max\n")
+    assert capacity.machine_memory(meminfo, cgroup) == 24683764 * 1024
+    cgroup.write_text(f"{2 << 30}\n")
+    assert capacity.machine_memory(meminfo, cgroup) == 2 << 30
+
+
+def test_an_empty_scenario_file_is_an_error(tmp_path):
+    empty = tmp_path / "empty.toml"
+    empty.write_text("# nothing\n")
+    proc = _platoon("run", str(empty), "--no-record")
+    assert proc.returncode == 2 and "empty" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
