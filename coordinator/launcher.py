@@ -55,7 +55,8 @@ class Launcher:
         self.bus_args = bus_args
         self.log_dir = log_dir
         self.children: list[Child] = []
-        log_dir.mkdir(parents=True, exist_ok=True)
+        log_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+        os.chmod(log_dir, 0o700)  # a child's log is for this user alone (it may name the bus, a set)
         byte_compile()
 
     def start(self, role: str, rid: int = 0, extra: list[str] = ()) -> Child:
@@ -64,7 +65,7 @@ class Launcher:
             args += ["--id", str(rid)]
         name = f"{role}-{rid}" if role == "robot" else role
         log_path = self.log_dir / f"{name}.log"
-        log = open(log_path, "w")
+        log = open(log_path, "w", opener=lambda path, flags: os.open(path, flags, 0o600))
         env = dict(os.environ, PYTHONUNBUFFERED="1", PLATOON_PARENT_PID=str(os.getpid()))  # protocol/orphans.py
         proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                 start_new_session=True)

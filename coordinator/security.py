@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import secrets
 import shutil
 import subprocess
@@ -226,9 +227,35 @@ def init_set(folder: str | os.PathLike, robots: int, namespace: str = DEFAULT_NA
     return sset
 
 
+#: a process that removes its folder argument once its stdin ends: when the coordinator
+#: that holds the other end of the pipe ends, however it ends (SIGKILL included)
+_REAPER = "import shutil, sys; sys.stdin.buffer.read(); shutil.rmtree(sys.argv[1], ignore_errors=True)"
+_reapers: list[subprocess.Popen] = []  # kept referenced: their pipes must stay open while we live
+
+
+def remove_with_me(folder: Path) -> None:
+    """`folder` is removed when this process ends, by a reaper watching a pipe from us."""
+    import sys
+
+    _reapers.append(subprocess.Popen([sys.executable, "-c", _REAPER, str(folder)], stdin=subprocess.PIPE,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+
+
 def fresh_set(robots: int, namespace: str) -> SecuritySet:
-    """A set in a new temporary folder, for one `platoon run --secure` (removed by the caller)."""
-    return init_set(tempfile.mkdtemp(prefix="platoon-secure-"), robots, namespace)
+    """A set in a new private (0700) temporary folder for one `platoon run --secure`, removed
+    by the caller at the end and by a reaper if the caller is killed before that."""
+    folder = tempfile.mkdtemp(prefix="platoon-secure-")
+    remove_with_me(Path(folder))
+    return init_set(folder, robots, namespace)
+
+
+def foreign_files(folder: Path) -> list[str]:
+    """Names in `folder` that no security set writes (none when it does not exist)."""
+    if not folder.is_dir():
+        return []
+    own = {SET_FILE, PASSWORDS, ROUTER_CONFIG, TLS_DIR} | {f"{who}.json" for who in SERVICES}
+    return sorted(n.name for n in folder.iterdir()
+                  if n.name not in own and not re.fullmatch(r"robot-[0-9]+\.json", n.name))
 
 
 # ---------------------------------------------------------------------------- `platoon secure`
@@ -254,6 +281,10 @@ def run(args) -> int:
     path = Path(args.dir)
     if path.exists() and not path.is_dir():
         raise UserError(f"{path} exists and is not a folder")
+    foreign = foreign_files(path)
+    if foreign:  # a planted file would sit beside the credentials, in the folder hosts copy
+        raise UserError(f"{path} holds files that are not a security set's ({', '.join(foreign[:5])}"
+                        f"{', ...' if len(foreign) > 5 else ''}): give an empty or new folder")
     if (path / SET_FILE).exists() and not args.force:
         sset = load_set(path)
         print(f"{path}: security set for {sset.robots} robot(s) in namespace {sset.namespace} already there "

@@ -54,8 +54,22 @@ def use_one_zenoh_thread() -> None:
 def zenoh_log_to_stdout() -> None:
     """zenoh's own log on stdout, as RUST_LOG asks (e.g. `RUST_LOG=zenoh=warn`; unset:
     nothing). For the children, whose stdout is their log file; not the coordinator,
-    whose stdout is the user's terminal or `--json`."""
+    whose stdout is the user's terminal or `--json`. The targets that print the session's
+    config (with its password) stay at info whatever RUST_LOG asks (SECRET_LOG_TARGETS)."""
+    if os.environ.get("RUST_LOG"):
+        os.environ["RUST_LOG"] = quiet_secrets(os.environ["RUST_LOG"])
     zenoh.try_init_log_from_env()
+
+
+#: zenoh's log targets that print a credential at debug or trace (`Config: ...` at session
+#: open, the user-password exchange): kept at info in every child's log
+SECRET_LOG_TARGETS = ("zenoh::api::session", "zenoh_transport::unicast::establishment::ext::auth",
+                      "zenoh_config")
+
+
+def quiet_secrets(rust_log: str) -> str:
+    """RUST_LOG with the targets that print credentials held at info (later directives win)."""
+    return ",".join([rust_log, *(f"{t}=info" for t in SECRET_LOG_TARGETS)])
 
 
 def _split_env(name: str) -> list[str]:
