@@ -10,6 +10,7 @@ spacing errors and slip statistics. Exit status 0 when every component finished,
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 import threading
@@ -20,7 +21,7 @@ import zenoh
 
 from protocol.argtypes import folder, out_file
 from protocol import codec, scenario as scenario_mod
-from protocol.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
+from protocol.bus import DEFAULT_ENDPOINT, ENV_CONFIG_DIGEST, BusOptions, Node, StopFlag, config_digest
 from protocol.faults import FaultSchedule
 from protocol.limits import RunLimits
 from protocol.messages import WORLD_EVENT_KINDS, CameraPoses, Clock, Control, Event, State, Truth, WorldSummary
@@ -401,6 +402,8 @@ def run(args) -> int:
     interrupted = False
     try:
         if not args.attach:
+            # the children take the scenario only from us: the digest of what our queryable serves
+            os.environ[ENV_CONFIG_DIGEST] = config_digest(coord.config_json)
             launcher = Launcher(_child_bus_args(opts), Path(args.log_dir or f"runs/logs/{sc.name}"))
             if record:
                 record_path.parent.mkdir(parents=True, exist_ok=True)

@@ -25,6 +25,7 @@ ENV_NAMESPACE = "PLATOON_NAMESPACE"
 ENV_MODE = "PLATOON_ZENOH_MODE"
 ENV_CONFIG = "PLATOON_ZENOH_CONFIG"
 ENV_SECURE = "PLATOON_SECURE"
+ENV_CONFIG_DIGEST = "PLATOON_CONFIG_SHA256"  # the scenario's digest, from the coordinator to its children
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 CLIENT_CONNECT_TIMEOUT_MS = 60000
 MAX_REJECT_KEYS = 256  # distinct keys counted one by one; the rest are counted together
@@ -245,6 +246,14 @@ def data_path_settings(router: bool) -> dict[str, object]:
         # is 1 ms), so a recorder that stalls holds the run back instead of losing states
         out["transport/link/tx/queue/congestion_control/drop/wait_before_drop"] = ROUTER_WAIT_BEFORE_DROP_US
     return out
+
+
+def config_digest(data: bytes) -> str:
+    """SHA-256 of a resolved scenario as served on NS/config: in an open run anyone can answer
+    there, so a child started by the coordinator takes only the scenario with this digest."""
+    import hashlib
+
+    return hashlib.sha256(data).hexdigest()
 
 
 def identity_of(role: str, rid: int | str = 0) -> str:
@@ -562,10 +571,17 @@ class Node:
     def fetch_config(self, timeout: float = 60.0, stop: StopFlag | None = None) -> bytes:
         """Ask the coordinator's queryable for the resolved scenario, retrying until it answers."""
         deadline = time.monotonic() + timeout
+        digest = os.environ.get(ENV_CONFIG_DIGEST)  # set by `platoon run` for the children it starts
         while time.monotonic() < deadline and not (stop and stop):
-            for reply in self.session.get(self.keys.config, timeout=1.0):
-                if reply.ok is not None:
-                    return reply.ok.payload.to_bytes()
+            for reply in self.session.get(self.keys.config, timeout=1.0, target=zenoh.QueryTarget.ALL,
+                                          consolidation=zenoh.ConsolidationMode.NONE):
+                if reply.ok is None:
+                    continue
+                data = reply.ok.payload.to_bytes()
+                if digest is None or config_digest(data) == digest:
+                    return data
+                self.reject(self.keys.config, "a scenario that is not the coordinator's (its SHA-256 "
+                                              f"differs from {ENV_CONFIG_DIGEST})")
             time.sleep(0.2)
         raise TimeoutError(f"no scenario on {self.keys.config} within {timeout:.0f} s "
                            "(is the coordinator running, and are the endpoints right?)")

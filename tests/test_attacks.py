@@ -131,3 +131,31 @@ def test_a_file_that_cannot_grow_makes_the_run_incomplete_and_says_why(tmp_path)
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("recording incomplete") and str(mcap) in last, proc.stderr
     assert "Traceback" not in (tmp_path / "logs" / "record.log").read_text()
+
+
+def test_a_forged_scenario_on_the_config_key_is_taken_by_no_process(tmp_path):
+    """An outsider's queryable answers NS/config with a one-robot scenario: a child taking it
+    would stop (robot 2 is not in it) and the recording would say the wrong scenario."""
+    from protocol.scenario import from_dict, to_json
+    from recorder.reader import read_scenario
+
+    run = Run(tmp_path, "paper-platoon", "sim.duration=1")
+    forged = to_json(from_dict({"name": "forged", "robots": {"count": 1}, "limiter": {"enabled": False}}))
+    session = None
+    for _ in range(100):  # the coordinator's port opens a moment after its start
+        try:
+            session = zenoh.open(BusOptions(connect=[run.endpoint]).zenoh_config())
+            break
+        except zenoh.ZError:
+            time.sleep(0.05)
+    assert session is not None
+    queryable = session.declare_queryable(f"{run.namespace}/config",
+                                          lambda query: query.reply(f"{run.namespace}/config", forged))
+    try:
+        code, result, err = run.wait(timeout=180)
+    finally:
+        queryable.undeclare()
+        session.close()
+    assert code == 0 and result["complete"], err
+    stored = json.loads(read_scenario(run.mcap))
+    assert stored["name"] == "paper-platoon" and stored["robots"]["count"] == 3
