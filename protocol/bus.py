@@ -403,6 +403,7 @@ class Node:
         self.sim_time = 0.0
         self.token = None
         self.ready_token = None
+        self.block_data = False  # lockstep: per-step traffic blocks too (see `publisher`)
 
     # ---------------------------------------------------------------- presence
     def announce(self) -> None:
@@ -448,13 +449,15 @@ class Node:
     def publisher(self, key: str, block: bool = False):
         """A publisher; `block`: wait for room when a link is congested instead of dropping.
 
-        Per-step control traffic (sensors, states) drops for a congested link: a robot
-        behind a cut link must not stall the world or its neighbours, and a stale sensor
-        is worth nothing. The world's record of the run (truth, camera, clock, summary)
-        blocks: nothing of it is lost on the way to the recorder. Whatever is still lost
-        is counted in the recording's completeness report.
+        In real time, per-step control traffic (sensors, states) drops for a congested
+        link: a robot behind a cut link must not stall the world or its neighbours, and a
+        stale sensor is worth nothing. The world's record of the run (truth, camera, clock,
+        summary) blocks: nothing of it is lost on the way to the recorder. In lockstep
+        (`block_data`, set once the scenario is known) every publisher blocks: the run slows
+        down rather than lose a message. Whatever is still lost is counted in the
+        recording's completeness report.
         """
-        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        cc = zenoh.CongestionControl.BLOCK if block or self.block_data else zenoh.CongestionControl.DROP
         pub = self.session.declare_publisher(key, congestion_control=cc, express=EXPRESS)
         self._declared.append(pub)
         return pub

@@ -94,6 +94,7 @@ def run_process(args, role: str, rid: int, build: Callable[[Node, Scenario, Stop
                 return 0
             log.error("%s", exc)
             return 2
+        node.block_data = scenario.sim.mode == "lockstep"  # lockstep slows down rather than lose
         try:
             proc = build(node, scenario, stop)
         except ValueError as exc:  # e.g. a robot id not in the scenario
