@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from protocol.keys import CLOCK_EVERY
 
-SETTLE_S = 0.5  # wall s a summary waits for the clock to show the world stopped at it
+SETTLE_S = 0.3  # wall s a summary waits for the clock to show the world stopped at it
 
 
 @dataclass

@@ -109,6 +109,7 @@ def test_the_last_clock_alone_ends_a_run_only_when_the_summary_is_overdue():
     ends the run SUMMARY_GRACE later instead of never."""
     import threading
 
+    from coordinator.ending import SummaryGate
     from coordinator.run import SUMMARY_GRACE, Coordinator
 
     from coordinator.scenarios import load_scenario
@@ -126,10 +127,38 @@ def test_the_last_clock_alone_ends_a_run_only_when_the_summary_is_overdue():
     coord.sc = load_scenario("paper-platoon", [], None)
     coord.limits, coord.lock, coord.changed = RunLimits.from_scenario(coord.sc), threading.Lock(), threading.Event()
     coord.complete, coord.final_clock_at, coord._clock_sub = threading.Event(), None, LastClock()
+    coord.gate, coord.alive = SummaryGate(coord.sc.sim.steps), {"world/0"}
     assert not coord.summary_overdue(100.0)  # no last clock yet
     coord.poll_clock()
     assert coord.step == coord.sc.sim.steps and coord.final_clock_at is not None
     assert not coord.complete.is_set(), "the last clock alone must not end the run: the summary comes after it"
     coord.final_clock_at = 100.0
     assert not coord.summary_overdue(100.0 + SUMMARY_GRACE / 2)
+    assert not coord.summary_overdue(100.0 + SUMMARY_GRACE + 0.1), "the world is still there: it is not dead"
+    coord.alive.discard("world/0")  # its ready token went: it died at its very end
     assert coord.summary_overdue(100.0 + SUMMARY_GRACE + 0.1) and coord.complete.is_set()
+
+
+def test_a_world_summary_is_the_end_only_when_it_fits_the_clock():
+    """A forged complete summary while the world is at step 101 of 800 is a rejection; the
+    real one, at the last step with the clock there, is taken once it has settled."""
+    from coordinator.ending import SETTLE_S, SummaryGate
+    from protocol.messages import WorldSummary
+
+    def summary(step, complete=True):
+        return WorldSummary(step=step, t=step * 0.01, steps=800, complete=complete, mode="lockstep")
+
+    gate = SummaryGate(800)
+    gate.on_clock(101)
+    gate.on_summary(summary(800), 0.0)
+    assert gate.decide(SETTLE_S + 0.1)[1] and gate.pending is None  # clock far behind
+    gate.on_summary(summary(101, complete=True), 0.0)
+    assert "complete summary at step 101" in gate.decide(0.0)[1]
+    gate.on_summary(summary(101, complete=False), 0.0)
+    gate.on_clock(111)  # the world is still stepping
+    assert "clock is at step 111" in gate.decide(0.1)[1]
+    gate.on_clock(800)
+    gate.on_summary(summary(800), 1.0)
+    assert gate.decide(1.0) == (None, None)  # settling
+    taken, why = gate.decide(1.0 + SETTLE_S)
+    assert why is None and taken.step == 800
