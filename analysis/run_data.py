@@ -20,6 +20,7 @@ from platoon_sim.recorder.read import reader
 from platoon_sim.recorder.read.reader import RecordingError
 from platoon_sim.analysis.summary import RunSummary, table_title
 
+from platoon_sim.recorder.completeness import contract_version
 
 # ---------------------------------------------------------------------------- data
 
@@ -236,7 +237,7 @@ def load_run(path: str | Path) -> RunData:
     sc, stored = _scenario(s, notes)
     _integrity_notes(integ, sc if stored else None, notes)
     keys = Keys(ns)
-    decoded, rejected = _decode(p, keys)
+    decoded, rejected = _decode(p, keys, contract_version(s.metadata))
     truths = [m for kind, _, m in decoded if kind == "truth"]
     if not truths:
         raise RecordingError(f"{p}: no truth messages on `{keys.truth}`: nothing to report")
@@ -251,13 +252,15 @@ def load_run(path: str | Path) -> RunData:
                    events=events, truncated=s.truncated, rejected=rejected, notes=notes, friction=friction)
 
 
-def _decode(p: Path, keys: Keys) -> tuple[list[tuple[str, int, object]], int]:
+def _decode(p: Path, keys: Keys, version: int) -> tuple[list[tuple[str, int, object]], int]:
     """One pass over the file: every message the report uses, decoded, in file order, as
     (kind, robot id, message); and how many did not decode or were not their sender's to send."""
     topics = [keys.truth, keys.camera, keys.events, f"{keys.events}/*/*",  # v2: one events key per process
               keys.pose("*"), keys.status("*"), keys.state("*"), keys.friction("*")]  # v1, v1, v2, v2
     decoded: list[tuple[str, int, object]] = []
     rejected = 0
+    # the world speaks on events/world/0 (v2); v1's shared key is the world's only in a v1 file
+    world_keys = (keys.event("world"),) + ((keys.events,) if version < 2 else ())
     for topic, _log, _pub, payload in reader.iter_messages(p, topics):
         try:
             if topic == keys.truth:
@@ -266,7 +269,7 @@ def _decode(p: Path, keys: Keys) -> tuple[list[tuple[str, int, object]], int]:
                 decoded.append(("camera", 0, codec.decode(payload, CameraPoses)))
             elif keys.is_events(topic):
                 ev = codec.decode(payload, Event)
-                if ev.kind in WORLD_EVENT_KINDS and topic not in (keys.event("world"), keys.events):
+                if ev.kind in WORLD_EVENT_KINDS and topic not in world_keys:
                     rejected += 1  # a failure or an abort claimed by someone else than the world
                     continue
                 decoded.append(("event", 0, ev))

@@ -10,6 +10,7 @@ import argparse
 import sys
 
 from platoon_sim.protocol.errors import PlatoonError
+from platoon_sim.protocol.runtime.orphans import die_with_parent
 
 EPILOG = """\
 examples:
@@ -34,28 +35,32 @@ class _Parser(argparse.ArgumentParser):
 #: A module is imported only when its command runs, so a robot or the world does not import
 #: the recorder, rich or mcap just to read its flags (tests/coordinator/test_startup_imports.py).
 COMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("coordinator.run", "run a scenario: world, recorder and one process per robot"),
-    "sweep": ("coordinator.sweep", "run a scenario in-process (no zenoh) over a grid of values, fast"),
-    "world": ("world.process", "the world process (true dynamics and camera); started by `run`"),
-    "robot": ("robot_agent.process", "one robot's process (encoders, odometry, controller, limiter)"),
-    "record": ("recorder.record.process", "record everything on the bus to an MCAP file"),
-    "replay": ("recorder.replay.command", "republish a recording on zenoh with its original timing"),
-    "info": ("recorder.read.info", "duration, channels, counts and scenario of a recording"),
-    "export": ("recorder.formats.ros2", "a recording for other tools: --ros2 DIR writes a ROS 2 bag"),
-    "report": ("analysis.report", "the paper's table and Fig. 5-style plots from a recording"),
-    "compare": ("analysis.compare", "two recordings side by side (e.g. limited against unlimited)"),
-    "params": ("coordinator.params", "robot parameters and what follows from them (tau_max, ...)"),
-    "router": ("coordinator.router", "a zenoh router for machines without zenohd (stand-in for docker's)"),
-    "secure": ("coordinator.security", "credentials and access control for runs across hosts (docs/runtime.md)"),
-    "schema": ("coordinator.schema", "the wire contract: its channels, or one message's JSON Schema"),
-    "scenarios": ("coordinator.scenarios", "list the bundled scenarios"),
+    "run": ("platoon_sim.coordinator.run", "run a scenario: world, recorder and one process per robot"),
+    "sweep": ("platoon_sim.coordinator.sweep", "run a scenario in-process (no zenoh) over a grid of values, fast"),
+    "world": ("platoon_sim.world.process", "the world process (true dynamics and camera); started by `run`"),
+    "robot": ("platoon_sim.robot_agent.process", "one robot's process (encoders, odometry, controller, limiter)"),
+    "record": ("platoon_sim.recorder.record.process", "record everything on the bus to an MCAP file"),
+    "replay": ("platoon_sim.recorder.replay.command", "republish a recording on zenoh with its original timing"),
+    "info": ("platoon_sim.recorder.read.info", "duration, channels, counts and scenario of a recording"),
+    "export": ("platoon_sim.recorder.formats.ros2", "a recording for other tools: --ros2 DIR writes a ROS 2 bag"),
+    "report": ("platoon_sim.analysis.report", "the paper's table and Fig. 5-style plots from a recording"),
+    "compare": ("platoon_sim.analysis.compare", "two recordings side by side (e.g. limited against unlimited)"),
+    "params": ("platoon_sim.coordinator.params", "robot parameters and what follows from them (tau_max, ...)"),
+    "router": ("platoon_sim.coordinator.router", "a zenoh router for machines without zenohd (stand-in for docker's)"),
+    "secure": ("platoon_sim.coordinator.security", "credentials and access control for runs across hosts (docs/runtime.md)"),
+    "schema": ("platoon_sim.coordinator.schema", "the wire contract: its channels, or one message's JSON Schema"),
+    "scenarios": ("platoon_sim.coordinator.scenarios", "list the bundled scenarios"),
 }
+
+
+#: the commands `platoon run` starts as its children (protocol/runtime/orphans.py)
+CHILD_ROLES = ("world", "robot", "record")
 
 
 def _command(name: str):
     import importlib
 
-    return importlib.import_module(f"platoon_sim.{COMMANDS[name][0]}")
+    return importlib.import_module(COMMANDS[name][0])
 
 
 def build_parser(load: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
@@ -80,6 +85,8 @@ def build_parser(load: tuple[str, ...] | None = None) -> argparse.ArgumentParser
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in CHILD_ROLES:
+        die_with_parent()  # a child of `platoon run`: never outlive it
     args = build_parser(load=tuple(argv[:1])).parse_args(argv)
     try:
         code = args.func(args)

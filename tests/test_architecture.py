@@ -137,7 +137,7 @@ def test_the_functional_cores_do_no_io(package):
             continue
         text = path.read_text()
         assert not re.search(r"^\s*(import zenoh|from zenoh)", text, re.M), f"{module} imports zenoh"
-        bad = [d for d in GRAPH[module] if d.startswith("protocol.runtime")]
+        bad = [d for d in GRAPH[module] if d.startswith("platoon_sim.protocol.runtime")]
         assert not bad, f"{module} imports {bad}"
 
 

@@ -25,11 +25,11 @@ from platoon_sim.world.motor import failed_robot_torques
 from platoon_sim.world.dynamics import WorldCore
 from platoon_sim.world.truth import camera_message, truth_message
 from platoon_sim.protocol.runtime.bus import add_bus_args
+from platoon_sim.protocol.wire.keys import CLOCK_EVERY
 
 TOKEN_GRACE = 0.3  # s between a robot's token going and the robot being failed
 STATE_QUEUE_PER_ROBOT = 64  # real time: states queued per robot between two ticks before the oldest drop
 QUEUE_POLL = 0.0005  # s between looks at the queued states while real time awaits step 0's answers
-CLOCK_EVERY = 10  # steps between `sim/clock` messages (progress only; every message carries t)
 
 
 class WorldProcess:

@@ -26,6 +26,7 @@ ENV_NAMESPACE = "PLATOON_NAMESPACE"
 ENV_MODE = "PLATOON_ZENOH_MODE"
 ENV_CONFIG = "PLATOON_ZENOH_CONFIG"
 ENV_SECURE = "PLATOON_SECURE"
+ENV_CONFIG_DIGEST = "PLATOON_CONFIG_SHA256"  # the scenario's digest, from the coordinator to its children
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 CLIENT_CONNECT_TIMEOUT_MS = 60000
 MAX_REJECT_KEYS = 256  # distinct keys counted one by one; the rest are counted together
@@ -55,8 +56,22 @@ def use_one_zenoh_thread() -> None:
 def zenoh_log_to_stdout() -> None:
     """zenoh's own log on stdout, as RUST_LOG asks (e.g. `RUST_LOG=zenoh=warn`; unset:
     nothing). For the children, whose stdout is their log file; not the coordinator,
-    whose stdout is the user's terminal or `--json`."""
+    whose stdout is the user's terminal or `--json`. The targets that print the session's
+    config (with its password) stay at info whatever RUST_LOG asks (SECRET_LOG_TARGETS)."""
+    if os.environ.get("RUST_LOG"):
+        os.environ["RUST_LOG"] = quiet_secrets(os.environ["RUST_LOG"])
     zenoh.try_init_log_from_env()
+
+
+#: zenoh's log targets that print a credential at debug or trace (`Config: ...` at session
+#: open, the user-password exchange): kept at info in every child's log
+SECRET_LOG_TARGETS = ("zenoh::api::session", "zenoh_transport::unicast::establishment::ext::auth",
+                      "zenoh_config")
+
+
+def quiet_secrets(rust_log: str) -> str:
+    """RUST_LOG with the targets that print credentials held at info (later directives win)."""
+    return ",".join([rust_log, *(f"{t}=info" for t in SECRET_LOG_TARGETS)])
 
 
 def _split_env(name: str) -> list[str]:
@@ -238,6 +253,14 @@ def data_path_settings(router: bool) -> dict[str, object]:
     return out
 
 
+def config_digest(data: bytes) -> str:
+    """SHA-256 of a resolved scenario as served on NS/config: in an open run anyone can answer
+    there, so a child started by the coordinator takes only the scenario with this digest."""
+    import hashlib
+
+    return hashlib.sha256(data).hexdigest()
+
+
 def identity_of(role: str, rid: int | str = 0) -> str:
     """The user name a process authenticates as in a security set (`robot-2`, `world`, ...)."""
     return f"robot-{rid}" if role == "robot" else role
@@ -385,6 +408,7 @@ class Node:
         self.sim_time = 0.0
         self.token = None
         self.ready_token = None
+        self.block_data = False  # lockstep: per-step traffic blocks too (see `publisher`)
 
     # ---------------------------------------------------------------- presence
     def announce(self) -> None:
@@ -430,13 +454,15 @@ class Node:
     def publisher(self, key: str, block: bool = False):
         """A publisher; `block`: wait for room when a link is congested instead of dropping.
 
-        Per-step control traffic (sensors, states) drops for a congested link: a robot
-        behind a cut link must not stall the world or its neighbours, and a stale sensor
-        is worth nothing. The world's record of the run (truth, camera, clock, summary)
-        blocks: nothing of it is lost on the way to the recorder. Whatever is still lost
-        is counted in the recording's completeness report.
+        In real time, per-step control traffic (sensors, states) drops for a congested
+        link: a robot behind a cut link must not stall the world or its neighbours, and a
+        stale sensor is worth nothing. The world's record of the run (truth, camera, clock,
+        summary) blocks: nothing of it is lost on the way to the recorder. In lockstep
+        (`block_data`, set once the scenario is known) every publisher blocks: the run slows
+        down rather than lose a message. Whatever is still lost is counted in the
+        recording's completeness report.
         """
-        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        cc = zenoh.CongestionControl.BLOCK if block or self.block_data else zenoh.CongestionControl.DROP
         pub = self.session.declare_publisher(key, congestion_control=cc, express=EXPRESS)
         self._declared.append(pub)
         return pub
@@ -484,7 +510,10 @@ class Node:
             self.reject(keystr, str(exc))
             return None
         if limits is not None:
-            why = limits.check(msg)
+            try:
+                why = limits.check(msg)
+            except Exception as exc:  # a check that cannot cope with a value: the message is bad
+                why = f"cannot be checked ({type(exc).__name__})"
             if why is not None:
                 self.reject(keystr, f"{kind.__name__}: {why}")
                 return None
@@ -550,10 +579,17 @@ class Node:
     def fetch_config(self, timeout: float = 60.0, stop: StopFlag | None = None) -> bytes:
         """Ask the coordinator's queryable for the resolved scenario, retrying until it answers."""
         deadline = time.monotonic() + timeout
+        digest = os.environ.get(ENV_CONFIG_DIGEST)  # set by `platoon run` for the children it starts
         while time.monotonic() < deadline and not stop:
-            for reply in self.session.get(self.keys.config, timeout=1.0):
-                if reply.ok is not None:
-                    return reply.ok.payload.to_bytes()
+            for reply in self.session.get(self.keys.config, timeout=1.0, target=zenoh.QueryTarget.ALL,
+                                          consolidation=zenoh.ConsolidationMode.NONE):
+                if reply.ok is None:
+                    continue
+                data = reply.ok.payload.to_bytes()
+                if digest is None or config_digest(data) == digest:
+                    return data
+                self.reject(self.keys.config, "a scenario that is not the coordinator's (its SHA-256 "
+                                              f"differs from {ENV_CONFIG_DIGEST})")
             time.sleep(0.2)
         raise TimeoutError(f"no scenario on {self.keys.config} within {timeout:.0f} s "
                            "(is the coordinator running, and are the endpoints right?)")

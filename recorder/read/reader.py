@@ -17,9 +17,12 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from platoon_sim.recorder.channels import LIVELINESS_SUFFIX, MAGIC, REJECTED_SUFFIX, topic_filter
 from platoon_sim.protocol.errors import PlatoonError
+from platoon_sim.protocol.files import NotARegularFile, regular_file
+from platoon_sim.recorder.channels import LIVELINESS_SUFFIX, MAGIC, REJECTED_SUFFIX, topic_filter
+from platoon_sim.recorder.read import bounded
 
+bounded.install()  # no reader of a recording decompresses a chunk without a bound
 
 try:  # zstd errors surface as zstandard.ZstdError on a cut chunk
     import zstandard
@@ -101,10 +104,12 @@ class RecordingSummary:
 
 def open_recording(path: str | Path) -> io.BufferedReader:
     p = Path(path)
-    if not p.exists():
-        raise RecordingError(f"{p}: no such file")
-    if p.is_dir():
-        raise RecordingError(f"{p}: is a directory, not an MCAP recording")
+    try:
+        regular_file(p)  # before opening: a FIFO would block, a device never end
+    except FileNotFoundError:
+        raise RecordingError(f"{p}: no such file") from None
+    except NotARegularFile as exc:
+        raise RecordingError(f"{exc}, not an MCAP recording") from None
     try:
         f = open(p, "rb")
     except OSError as exc:
@@ -120,7 +125,7 @@ def open_recording(path: str | Path) -> io.BufferedReader:
 
 def _records(f) -> Iterator[object]:
     """Records in file order (chunks broken up); stops quietly where the file is cut."""
-    it = StreamReader(f, skip_magic=False, record_size_limit=1 << 32).records
+    it = StreamReader(f, skip_magic=False, record_size_limit=bounded.MAX_CHUNK_BYTES).records
     while True:
         try:
             rec = next(it)

@@ -38,6 +38,7 @@ from platoon_sim.recorder.formats.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
 from platoon_sim.recorder.channels import (LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA, REJECTED_SCHEMA,
                                            REJECTED_SUFFIX, channel_matcher, message_schema, schema_name)
 from platoon_sim.recorder.record.writer import COMPRESSIONS, RecordingWriter, SplitWriter
+from platoon_sim.protocol.wire.keys import DEFAULT_MAX_BYTES, channel_for
 
 STOP_GRACE = 0.5  # wall seconds to wait for stragglers after the world's summary and a `stop`
 STOP_WAIT = 5.0  # wall seconds to wait after a `stop` when the world's summary never comes
@@ -58,10 +59,12 @@ def _finite_number(value) -> bool:
 class _Route:
     """Per key: its type, whether it is recorded, and what to do with its messages."""
 
-    __slots__ = ("kind", "keep", "needed", "rid", "name", "schema", "has_t", "complete", "derive", "last")
+    __slots__ = ("kind", "keep", "needed", "rid", "name", "schema", "has_t", "complete", "derive", "last",
+                 "old")
 
     def __init__(self, kind, keep: bool):
         self.kind, self.keep, self.needed, self.rid = kind, keep, False, None
+        self.old = False  # a channel of an earlier contract only: nobody in a live v2 run sends it
         self.name, self.schema, self.has_t = "", None, False
         self.complete = self.derive = None
         self.last = False  # the stop or the world's summary: the recorder acts on it
@@ -129,6 +132,7 @@ class Recorder:
             route.complete = self.completeness.handler(key, kind)
             route.derive = self.deriver.handler(key, kind) if self.deriver is not None else None
             route.last = issubclass(kind, (Control, WorldSummary))
+            route.old = not channel_for(self.keys.relative(key)).current
         if len(self._routes) < MAX_ROUTES:
             self._routes[key] = route
         return route
@@ -152,10 +156,17 @@ class Recorder:
         return kind in (Control, WorldSummary) or (self.deriver is not None and kind in DERIVED_FROM)
 
     def on_batch(self, batch: list[tuple[str, bytes, int]]) -> None:
+        """Every message of a batch: one that cannot be handled is rejected alone (never the
+        batch with it); a failing write (a full disk) is raised, for the process to report."""
         with self.writer.lock:
             one = self._on_message
             for key, data, wall_ns in batch:
-                one(key, data, wall_ns)
+                try:
+                    one(key, data, wall_ns)
+                except OSError:
+                    raise
+                except Exception as exc:  # a bug or a hostile payload: count it, keep the rest
+                    self._reject(key, f"could not be handled: {type(exc).__name__}", data, wall_ns)
 
     def on_message(self, key: str, data: bytes, wall_ns: int | None = None) -> None:
         with self.writer.lock:
@@ -184,6 +195,9 @@ class Recorder:
             rid = route.rid
             if rid is not None and not 1 <= rid <= limits.robots:
                 self._reject(key, f"no robot {rid} in this run (1..{limits.robots})", data, wall_ns)
+                return
+            if route.old:  # forged: it would only make "steps missing" on channels nobody uses
+                self._reject(key, f"a contract v1 channel in a v{CONTRACT_VERSION} run", data, wall_ns)
                 return
         try:
             msg = codec.decode(data, kind)
@@ -227,8 +241,15 @@ class Recorder:
         if not w.has_channel(key) and self.unknown_keys >= MAX_UNKNOWN_KEYS:
             self._reject(key, f"more than {MAX_UNKNOWN_KEYS} keys outside the contract", data, wall_ns)
             return
+        if len(data) > DEFAULT_MAX_BYTES:
+            self._reject(key, f"{len(data)} bytes on a key outside the contract (limit {DEFAULT_MAX_BYTES})",
+                         data, wall_ns)
+            return
         try:
             value = _json_any.decode(data)
+        except RecursionError:
+            self._reject(key, "no known type and nested too deeply", data, wall_ns)
+            return
         except (msgspec.DecodeError, ValueError) as exc:
             self._reject(key, f"no known type and not valid JSON: {exc}", data, wall_ns)
             return
@@ -342,6 +363,7 @@ class RecorderProcess:
         self._sub = None
         self._started_wall = datetime.now(timezone.utc)
         self.scenario_name: str | None = None
+        self.write_error: str | None = None  # the first batch that could not be written: why
 
     def start(self) -> None:
         keys = self.node.keys
@@ -353,6 +375,8 @@ class RecorderProcess:
                 rec.on_batch(batch)
             except Exception as exc:  # disk full, ...: say so (a few times), keep the process alive
                 failures[0] += 1
+                if self.write_error is None:
+                    self.write_error = write_error_text(self.out, exc)
                 if failures[0] <= 3:
                     self.log(f"recorder: error: could not record {len(batch)} message(s): {exc}", file=sys.stderr)
 
@@ -424,6 +448,15 @@ class RecorderProcess:
             finally:
                 self.node.close()
         return report
+
+
+def write_error_text(path: Path, exc: BaseException) -> str:
+    """One line for a failed write: a full disk is named as such, with the path."""
+    import errno
+
+    if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
+        return f"disk full writing {path}"
+    return f"cannot write {path}: {getattr(exc, 'strerror', None) or exc}"
 
 
 def _expected_from_config(data: bytes) -> list[str]:
@@ -525,7 +558,14 @@ def run(args: argparse.Namespace) -> int:
                 break
             stop.wait(0.05)
     finally:
-        report = proc.finish()
+        try:
+            report = proc.finish()
+        except OSError as exc:  # the end of the file could not be written (a full disk)
+            proc.write_error = proc.write_error or write_error_text(out, exc)
+            report = {}
+    if proc.write_error:  # the one line the coordinator shows as the run's cause
+        log(f"recorder: error: {proc.write_error}; the recording is incomplete", file=sys.stderr)
+        return 1
     counts = proc.writer.counts
     paths = getattr(proc.writer, "paths", None)
     files = ", ".join(map(str, paths)) if paths is not None else str(out)

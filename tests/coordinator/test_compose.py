@@ -153,7 +153,7 @@ def test_dockerignore_keeps_the_context_small_but_complete():
     assert copied and not [c for c in copied if ignored(c)]
     for name in ("scenarios/paper-platoon.toml", "coordinator/cli.py", "LICENSE"):
         assert not ignored(name), name
-    for name in (".venv/bin/python", "runs/paper-platoon.mcap", ".git/HEAD", "tests/coordinator/test_compose.py",
+    for name in (".venv/bin/python", "runs/paper-platoon.mcap", ".git/HEAD", "tests/test_architecture.py",
                  "coordinator/__pycache__/cli.cpython-311.pyc"):
         assert ignored(name), name
 

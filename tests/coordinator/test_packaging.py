@@ -106,7 +106,7 @@ def test_run_paper_single_from_a_temporary_directory(installed, tmp_path):
     # and `export --ros2` (rosbags must be a declared dependency): the wheels rolled without
     # slipping (the limit holds), so each wheel turned by the distance over the wheel radius
     _check([str(installed / "platoon"), "export", str(recording), "--ros2", "bag"], cwd=tmp_path)
-    from tests.test_ros2_export import read_bag
+    from tests.helpers.recordings import read_bag
 
     bag = read_bag(tmp_path / "bag")
     x = [tr.transform.translation.x for _, m in bag["/tf"][1] for tr in m.transforms

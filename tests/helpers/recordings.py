@@ -135,3 +135,21 @@ class Listener:
     def close(self):
         self.sub.undeclare()
         self.session.close()
+
+
+# ---------------------------------------------------------------------------- a ROS 2 bag read back
+
+def read_bag(path):
+    """topic -> (type, [(bag time ns, message)]) via rosbags' Reader and CDR deserializer."""
+    from rosbags.rosbag2 import Reader
+
+    from platoon_sim.recorder.formats import ros2
+
+    ts = ros2.typestore()
+    out = {}
+    with Reader(path) as bag:
+        for c in bag.connections:
+            out[c.topic] = (c.msgtype, [])
+        for conn, t, raw in bag.messages():
+            out[conn.topic][1].append((t, ts.deserialize_cdr(raw, conn.msgtype)))
+    return out

@@ -6,24 +6,11 @@ import math
 
 import pytest
 from mcap.reader import make_reader
-from rosbags.rosbag2 import Reader
 
 from platoon_sim.coordinator.cli import main
 from platoon_sim.recorder.read import reader
 from platoon_sim.recorder.formats import ros2 as ros2_export
-from tests.helpers.recordings import DT, NS, STEPS, make_recording, truth_x
-
-
-def read_bag(path):
-    """topic -> (type, [(bag time ns, message)]) via rosbags' Reader and CDR deserializer."""
-    ts = ros2_export.typestore()
-    out = {}
-    with Reader(path) as bag:
-        for c in bag.connections:
-            out[c.topic] = (c.msgtype, [])
-        for conn, t, raw in bag.messages():
-            out[conn.topic][1].append((t, ts.deserialize_cdr(raw, conn.msgtype)))
-    return out
+from tests.helpers.recordings import DT, NS, STEPS, make_recording, read_bag, truth_x
 
 
 def yaw(q) -> float:

@@ -1,0 +1,161 @@
+"""An outsider with a plain zenoh client in an open run: deeply nested messages, forged
+ends of the run, forged failures and sequence numbers. None may crash a process, change
+the truth or make the end of the run say something untrue."""
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+import zenoh
+
+from platoon_sim.protocol.runtime.bus import BusOptions
+from tests.helpers.runs import Run, read_mcap
+
+pytestmark = pytest.mark.integration
+
+SETS = ("sim.duration=4", "sim.lockstep_timeout=2.0", "sim.neighbour_timeout=1.0")
+DEEP = b'{"step": 1, "t": 0.01, "zz": ' + b"[" * 5000 + b"]" * 5000 + b"}"  # ~10 kB, 5,000 levels
+
+
+def _truth(run: Run) -> list[bytes]:
+    return [p for _, _, p in read_mcap(run.mcap)[f"{run.namespace}/world/truth"]]
+
+
+def _attack(run: Run, send) -> int:
+    """Call `send(session, ns)` every 10 ms once the run has started, until it ends; the count."""
+    session = zenoh.open(BusOptions(connect=[run.endpoint]).zenoh_config())
+    sent = 0
+    try:
+        assert run.wait_started()
+        while run.proc.poll() is None and sent < 400:
+            sent += send(session, run.namespace)
+            time.sleep(0.01)
+    finally:
+        session.close()
+    return sent
+
+
+def test_deeply_nested_messages_crash_nothing_and_change_no_truth(tmp_path):
+    clean = Run(tmp_path, "paper-platoon", *SETS, seed=3, name="clean")
+    code, _, err = clean.wait(timeout=180)
+    assert code == 0, err
+    dirty = Run(tmp_path, "paper-platoon", *SETS, seed=3, name="dirty")
+
+    def send(session, ns) -> int:
+        for key in ("robot/2/state", "world/truth", "events/robot/2", "not/in/the/contract"):
+            session.put(f"{ns}/{key}", DEEP)
+        return 4
+
+    sent = _attack(dirty, send)
+    code, result, err = dirty.wait(timeout=180)
+    assert sent >= 40, sent
+    assert code == 0 and "Traceback" not in err, err
+    assert result["complete"] and result["missing"] == {}, result
+    assert _truth(dirty) == _truth(clean), "nested messages changed the physics"
+    rejected = result["rejected"]
+    assert rejected.get("coordinator"), "the coordinator counts its own rejections"
+    assert sum(rejected.get("recorder", {}).values()) >= sent // 2, rejected
+    assert sum(rejected.get("world", {}).values()) >= sent // 8, rejected  # robot 2's state key
+
+
+def _forged(ns: str, steps: int) -> list[tuple[str, dict]]:
+    dt = 0.01
+    state = {"step": 0, "t": 0.0, "tau_r": 0.0, "tau_l": 0.0, "x": 0.0, "y": 0.0, "phi": 0.0, "v": 0.0,
+             "omega": 0.0, "tau_r_raw": 0.0, "tau_l_raw": 0.0, "tau_limit": 0.09, "saturated_r": False,
+             "saturated_l": False, "encoder_r": 0, "encoder_l": 0, "x_e": 0.0, "y_e": 0.0, "phi_e": 0.0,
+             "mu_estimate": 0.2, "seq": 10**15}
+    failed = {"t": 1.0, "source": "world", "level": "error", "kind": "robot_failed", "message": "forged",
+              "robot": 2, "step": 100}
+    return [
+        ("world/summary", {"step": steps, "t": steps * dt, "steps": steps, "complete": True, "mode": "lockstep"}),
+        ("world/summary", {"step": 101, "t": 1.01, "steps": steps, "complete": False, "mode": "lockstep"}),
+        ("events", failed),  # v1's shared events key
+        ("robot/2/state", state),
+        ("robot/2/cmd", {"step": 5, "t": 0.05, "tau_r": 0.0, "tau_l": 0.0}),  # v1 only
+        ("robot/3/pose", {"step": 5, "t": 0.05, "x": 0.0, "y": 0.0, "phi": 0.0, "v": 0.0, "omega": 0.0}),
+    ]
+
+
+def test_a_forged_end_failure_or_seq_changes_nothing_of_the_end(tmp_path):
+    run = Run(tmp_path, "paper-platoon", *SETS, seed=5)
+    steps = 400
+    forged = [(k, json.dumps(m).encode()) for k, m in _forged(run.namespace, steps)]
+
+    def send(session, ns) -> int:
+        for key, payload in forged:
+            session.put(f"{ns}/{key}", payload)
+        time.sleep(0.04)
+        return len(forged)
+
+    sent = _attack(run, send)
+    code, result, err = run.wait(timeout=180)
+    assert sent >= 6 * 5, sent
+    assert code == 0, err
+    assert result["complete"] and result["steps"] == steps, (result["steps"], err)
+    assert not any(r["failed"] for r in result["robots"]), result["robots"]
+    assert result["missing"] == {}, result["missing"]
+    assert sum(result["rejected"]["coordinator"].values()) >= 2, result["rejected"]  # the two summaries
+    import subprocess
+    import sys
+    info = subprocess.run([sys.executable, "-m", "platoon_sim.coordinator.cli", "info", str(run.mcap), "--json"],
+                          capture_output=True, text=True, timeout=60)
+    described = json.loads(info.stdout)
+    assert described["integrity"]["steps_missing"] == [], described["integrity"]  # no "steps missing" on v1 keys
+    topics = {c["topic"] for c in described["channels"]}
+    assert f"{run.namespace}/robot/2/cmd" not in topics and f"{run.namespace}/events" not in topics
+
+
+def test_a_file_that_cannot_grow_makes_the_run_incomplete_and_says_why(tmp_path):
+    """A full disk, as the recorder sees it: every write past 300 kB fails (RLIMIT_FSIZE, with
+    SIGXFSZ ignored, gives EFBIG where a full disk gives ENOSPC: the same path)."""
+    import resource
+    import signal
+    import subprocess
+
+    from platoon_sim.coordinator.harness import run_command
+    from tests.helpers.runs import ROOT, free_port
+
+    def limit_file_size() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
+
+    port = free_port()
+    mcap = tmp_path / "full.mcap"
+    args = run_command("paper-platoon", f"tcp/127.0.0.1:{port}", f"t{port}", mcap, tmp_path / "logs",
+                       sets=SETS, seed=1)
+    proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=180, preexec_fn=limit_file_size)
+    result = json.loads([line for line in proc.stdout.splitlines() if line.startswith("{")][-1])
+    assert proc.returncode == 1, proc.stderr
+    assert result["complete"] is False and "cannot write" in result["recording_fault"], result
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("recording incomplete") and str(mcap) in last, proc.stderr
+    assert "Traceback" not in (tmp_path / "logs" / "record.log").read_text()
+
+
+def test_a_forged_scenario_on_the_config_key_is_taken_by_no_process(tmp_path):
+    """An outsider's queryable answers NS/config with a one-robot scenario: a child taking it
+    would stop (robot 2 is not in it) and the recording would say the wrong scenario."""
+    from platoon_sim.protocol.scenario.spec import from_dict, to_json
+    from platoon_sim.recorder.read.reader import read_scenario
+
+    run = Run(tmp_path, "paper-platoon", "sim.duration=1")
+    forged = to_json(from_dict({"name": "forged", "robots": {"count": 1}, "limiter": {"enabled": False}}))
+    session = None
+    for _ in range(100):  # the coordinator's port opens a moment after its start
+        try:
+            session = zenoh.open(BusOptions(connect=[run.endpoint]).zenoh_config())
+            break
+        except zenoh.ZError:
+            time.sleep(0.05)
+    assert session is not None
+    queryable = session.declare_queryable(f"{run.namespace}/config",
+                                          lambda query: query.reply(f"{run.namespace}/config", forged))
+    try:
+        code, result, err = run.wait(timeout=180)
+    finally:
+        queryable.undeclare()
+        session.close()
+    assert code == 0 and result["complete"], err
+    stored = json.loads(read_scenario(run.mcap))
+    assert stored["name"] == "paper-platoon" and stored["robots"]["count"] == 3
