@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from protocol.argtypes import bounded
+from protocol.argtypes import bounded, robot_ids
 from protocol.bus import BusOptionError, add_bus_args
 
 EPILOG = """\
@@ -41,7 +41,8 @@ def _set_args(p: argparse.ArgumentParser) -> None:
 
 #: sub-commands started once per process of a run: their parser is built alone, so a
 #: robot or the world does not import the recorder, rich or mcap just to read its flags
-PROCESS_ROLES = ("world", "robot")
+PROCESS_ROLES = ("world", "robot", "robot-host")
+HOST_IDS_HELP = "the robots this host runs: a range and/or ids, e.g. 1-25 or 1-3,7"
 
 
 ROBOT_ID = bounded(int, 1, 10000, "a robot id")
@@ -52,6 +53,9 @@ def _role_parser(role: str) -> argparse.ArgumentParser:
     if role == "robot":
         parser.add_argument("--id", type=ROBOT_ID, required=True, help="robot id, 1 (leader) to N")
         parser.set_defaults(func=lambda a: __import__("robot_agent.process", fromlist=["run"]).run(a))
+    elif role == "robot-host":
+        parser.add_argument("--ids", type=robot_ids, required=True, help=HOST_IDS_HELP)
+        parser.set_defaults(func=lambda a: __import__("robot_agent.host", fromlist=["run"]).run(a))
     else:
         parser.set_defaults(func=lambda a: __import__("world.process", fromlist=["run"]).run(a))
     add_bus_args(parser)
@@ -92,6 +96,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--id", type=ROBOT_ID, required=True, help="robot id, 1 (leader) to N")
     add_bus_args(p)
     p.set_defaults(func=lambda a: __import__("robot_agent.process", fromlist=["run"]).run(a))
+
+    p = sub.add_parser("robot-host", help="several robots in one process, each with its own keys (docs/runtime.md)")
+    p.add_argument("--ids", type=robot_ids, required=True, help=HOST_IDS_HELP)
+    add_bus_args(p)
+    p.set_defaults(func=lambda a: __import__("robot_agent.host", fromlist=["run"]).run(a))
 
     from recorder import process as rec_mod
     p = sub.add_parser("record", help="record everything on the bus to an MCAP file")

@@ -16,10 +16,18 @@ class Child:
     rid: int
     proc: subprocess.Popen
     log_path: Path
+    ids: tuple[int, ...] = ()  # the robots of a robot host
 
     @property
     def name(self) -> str:
+        if self.role == "robot-host":
+            return f"robot host {self.label}"
         return f"robot {self.rid}" if self.role == "robot" else self.role
+
+    @property
+    def label(self) -> str:
+        from protocol.argtypes import format_ids
+        return format_ids(list(self.ids))
 
     def tail(self, lines: int = 8) -> str:
         try:
@@ -58,18 +66,23 @@ class Launcher:
         log_dir.mkdir(parents=True, exist_ok=True)
         byte_compile()
 
-    def start(self, role: str, rid: int = 0, extra: list[str] = ()) -> Child:
+    def start(self, role: str, rid: int = 0, extra: list[str] = (), ids: tuple[int, ...] = ()) -> Child:
+        """`platoon ROLE`; a robot is `--id rid`, a robot host `--ids` of `ids`."""
+        from protocol.argtypes import format_ids
+
         args = [sys.executable, "-m", "coordinator.cli", role, *extra, *self.bus_args]
         if role == "robot":
             args += ["--id", str(rid)]
-        name = f"{role}-{rid}" if role == "robot" else role
+        elif role == "robot-host":
+            args += ["--ids", format_ids(list(ids))]
+        name = f"{role}-{rid}" if role == "robot" else f"{role}-{format_ids(list(ids))}" if ids else role
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "w")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                 start_new_session=True)
         log.close()
-        child = Child(role, rid, proc, log_path)
+        child = Child(role, rid, proc, log_path, tuple(ids))
         self.children.append(child)
         return child
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import zenoh
 
-from protocol.argtypes import folder, out_file
+from protocol.argtypes import bounded, folder, out_file
 from protocol import codec, scenario as scenario_mod
 from protocol.bus import DEFAULT_ENDPOINT, BusOptions, Node, StopFlag
 from protocol.faults import FaultSchedule
@@ -65,6 +65,9 @@ def add_arguments(p) -> None:
                    help="the coordinator routes every message and the children are its zenoh clients "
                         f"(one link each instead of a full mesh of peers; the default from {HUB_FROM} robots on, "
                         "and what --secure does; docs/runtime.md)")
+    p.add_argument("--robots-per-process", type=bounded(int, 1, 10000, "a robot count"), default=None, metavar="K",
+                   help="run the robots K to a process (robot hosts; robots.per_process; default: 1 below "
+                        "31 robots, else picked by the run; docs/runtime.md)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
 
@@ -298,7 +301,7 @@ def cpu_by_role(launcher) -> dict[str, float]:
             fields = open(f"/proc/{c.proc.pid}/stat").read().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        role = "robots" if c.role == "robot" else c.role
+        role = "robots" if c.role in ("robot", "robot-host") else c.role
         out[role] = out.get(role, 0.0) + (int(fields[11]) + int(fields[12])) / tck
     return out
 
@@ -337,6 +340,7 @@ def run(args) -> int:
     from rich.console import Console
 
     from coordinator import external as external_mod
+    from coordinator import hosts as hosts_mod
     from coordinator.errors import UserError
     from coordinator.launcher import Launcher
     from coordinator.scenarios import load_scenario
@@ -347,7 +351,10 @@ def run(args) -> int:
         overrides.append(f'sim.mode="{args.mode}"')
     if args.no_record:
         overrides.append("recorder.enabled=false")
+    if args.robots_per_process:
+        overrides.append(f"robots.per_process={args.robots_per_process}")
     sc = load_scenario(args.scenario, overrides, args.seed)
+    per_process, picked = hosts_mod.per_process(sc.robots.count, sc.robots.per_process)
     if args.foxglove and (args.attach or not sc.recorder.enabled):
         raise UserError("--foxglove is served by the recorder: "
                         + ("give it to the `platoon record` you start (--attach starts none)" if args.attach
@@ -382,9 +389,7 @@ def run(args) -> int:
                 live = ["--foxglove", args.foxglove] if args.foxglove else []
                 launcher.start("record", extra=["--out", str(record_path), *live])
             launcher.start("world")
-            for rid in range(1, sc.robots.count + 1):
-                if rid not in external:
-                    launcher.start("robot", rid)
+            hosts_mod.start_robots(launcher, sc.robots.count, per_process, external)
         expected = coord.expected()
         console.print(f"[bold]{sc.name}[/]: {sc.robots.count} robot(s), {sc.sim.duration:g} s, "
                       f"{sc.sim.mode}, seed {sc.sim.seed}, limiter "
@@ -394,6 +399,8 @@ def run(args) -> int:
         if launcher is not None:  # relative defaults land under the current directory: say where
             console.print(f"{'recording ' + str(record_path.resolve()) + ', ' if record else ''}"
                           f"logs {launcher.log_dir.resolve()}/", highlight=False)
+            if per_process > 1:
+                console.print(hosts_mod.describe(sc.robots.count, per_process, picked, external), highlight=False)
             if args.foxglove:
                 from recorder.live_view import parse_address
                 host, port = parse_address(args.foxglove)
@@ -418,6 +425,7 @@ def run(args) -> int:
         bar = _progress(console, args.quiet)
         kills = [(w.start, w.robot) for w in FaultSchedule.of(sc).of_kind("kill")]
         children = {c.name: c for c in (launcher.children if launcher else [])}
+        hosts_gone: set[str] = set()
         steps = sc.sim.steps
         coord.control("start")
         coord.started_at = time.monotonic()
@@ -447,6 +455,10 @@ def run(args) -> int:
                             console.print(f"[red]error[/] the {c.name} process exited "
                                           f"(status {c.proc.returncode}); its log ends:\n{c.tail()}")
                             stop.set()
+                        elif c.role == "robot-host" and c.name not in hosts_gone:
+                            hosts_gone.add(c.name)  # said once; its robots fail with it (the world says so too)
+                            console.print(f"[red]error[/] the {c.name} process exited (status "
+                                          f"{c.proc.returncode}): robots {', '.join(map(str, c.ids))} fail with it")
             progress.update(task, completed=min(coord.step, steps))
         coord.run_wall_s = time.monotonic() - coord.started_at
         now = cpu_by_role(launcher)
@@ -503,8 +515,8 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
     crashed = [c for c in (launcher.children if launcher else [])
                if c.proc.returncode not in (0, None) and not (c.role == "robot" and summary.robots[c.rid].failed)]
     for c in crashed:
-        if c.role == "robot":
-            summary.robots[c.rid].failed = True
+        for rid in (c.ids if c.role == "robot-host" else (c.rid,) if c.role == "robot" else ()):
+            summary.robots[rid].failed = True
     ws = coord.world_summary
     deadline_misses = ws.deadline_misses if ws is not None else None
     missing = completeness.get("missing", {}) if completeness else {}
@@ -547,9 +559,8 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
         console.print("[yellow]interrupted[/]: the run was stopped before the end")
         return 130
     if summary.any_failed or crashed:
-        status = {f"robot {c.rid}": c.proc.returncode for c in crashed if c.role == "robot"}
-        names = sorted(f"{n} (exit status {status[n]})" if n in status else n
-                       for n in {f"robot {r.id}" for r in summary.robots.values() if r.failed})
+        from coordinator.hosts import failed_names
+        names = failed_names(crashed, {r.id for r in summary.robots.values() if r.failed})
         console.print(f"[red]failed components[/]: {', '.join(names) or 'see the log above'}")
         return 1
     return 0

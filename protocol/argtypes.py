@@ -41,3 +41,38 @@ def out_file(text: str) -> str:
         raise argparse.ArgumentTypeError(f"`{text}` is a folder, not a file name")
     folder(str(path.parent))
     return text
+
+
+def parse_ids(text: str) -> list[int]:
+    """`1-25`, `3`, `1,4,7-9` as a sorted list of distinct ids; ValueError naming what is wrong."""
+    out: set[int] = set()
+    for part in text.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        try:
+            a, b = int(lo), int(hi) if sep else int(lo)
+        except ValueError:
+            raise ValueError(f"`{part.strip()}` is not a robot id or a range like 1-25") from None
+        if not 1 <= a <= b <= 10000:
+            raise ValueError(f"`{part.strip()}`: ids are 1..10000, a range low to high")
+        out.update(range(a, b + 1))
+    return sorted(out)
+
+
+def format_ids(ids: list[int]) -> str:
+    """The shortest `--ids` text for `ids` (`1-25`, `1-3,7`)."""
+    parts, i = [], 0
+    while i < len(ids):
+        j = i
+        while j + 1 < len(ids) and ids[j + 1] == ids[j] + 1:
+            j += 1
+        parts.append(str(ids[i]) if i == j else f"{ids[i]}-{ids[j]}")
+        i = j + 1
+    return ",".join(parts)
+
+
+def robot_ids(text: str) -> list[int]:
+    """`--ids 1-25`: argparse's type for a robot host's robots."""
+    try:
+        return parse_ids(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

@@ -234,8 +234,8 @@ def data_path_settings(router: bool) -> dict[str, object]:
 
 
 def identity_of(role: str, rid: int | str = 0) -> str:
-    """The user name a process authenticates as in a security set (`robot-2`, `world`, ...)."""
-    return f"robot-{rid}" if role == "robot" else role
+    """The user name a process authenticates as in a security set (`robot-2`, `host-1-25`, `world`, ...)."""
+    return f"{role}-{rid}" if role in ("robot", "host") else role
 
 
 def credential(folder: str, identity: str | None) -> dict[str, object]:
@@ -365,13 +365,17 @@ class Node:
     counted and reported here and never reaches the core.
     """
 
-    def __init__(self, opts: BusOptions, role: str, rid: int | str = 0):
+    def __init__(self, opts: BusOptions, role: str, rid: int | str = 0, identity: str | None = None,
+                 session: zenoh.Session | None = None):
+        """`session`: share another node's session (the agents of a robot host), which this
+        node then never closes; `identity`: the credential to open one with, if not the role's."""
         self.opts = opts
         self.keys = Keys(opts.namespace)
         self.role = role
         self.rid = rid
         self.source = f"{role}/{rid}" if role == "robot" else role
-        self.session = zenoh.open(opts.zenoh_config(identity_of(role, rid)))
+        self.owns_session = session is None
+        self.session = session or zenoh.open(opts.zenoh_config(identity or identity_of(role, rid)))
         self._declared: list = []
         self._events_pub = self.session.declare_publisher(self.keys.event(role, rid))
         self.rejected = 0
@@ -419,8 +423,12 @@ class Node:
                 changed.clear()
         finally:
             sub.undeclare()
-        self.ready_token = self.session.liveliness().declare_token(self.keys.ready(self.role, self.rid))
+        self.declare_ready()
         return [n for n in want if n not in seen]
+
+    def declare_ready(self) -> None:
+        """Declare NS/ready/{role}/{id} (`ready` waits for the peers first)."""
+        self.ready_token = self.session.liveliness().declare_token(self.keys.ready(self.role, self.rid))
 
     def publisher(self, key: str, block: bool = False):
         """A publisher; `block`: wait for room when a link is congested instead of dropping.
@@ -556,6 +564,16 @@ class Node:
     # ---------------------------------------------------------------- shutdown
     def close(self) -> None:
         """Undeclare everything and close the session (avoids zenoh's hang at exit)."""
+        self.leave()
+        if self.owns_session:
+            try:
+                self.session.close()
+            except Exception:
+                pass
+
+    def leave(self) -> None:
+        """Undeclare everything this node declared (its tokens go: to the others it is gone);
+        the session stays open (a robot host's other agents share it)."""
         for entity in reversed(self._declared):
             try:
                 entity.undeclare()
@@ -572,9 +590,5 @@ class Node:
                 setattr(self, name, None)
         try:
             self._events_pub.undeclare()
-        except Exception:
-            pass
-        try:
-            self.session.close()
         except Exception:
             pass

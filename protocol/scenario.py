@@ -87,6 +87,7 @@ class Robots(_Section):
     topology: Literal["ring", "chain"] = "ring"
     coordination_start: float = 3.0  # s; before it every robot tracks its own virtual reference
     follow: Literal["auto", "heading", "path"] = "auto"  # reference behind the predecessor: along its heading (paper) or its path; auto = path if the profile turns
+    per_process: int = 0  # robots per OS process (robot hosts, docs/runtime.md); 0 = the run picks (1 below 31 robots)
 
     def follows_path(self, profile: "Profile") -> bool:
         """Whether followers take their reference along the predecessor's path."""
@@ -94,7 +95,7 @@ class Robots(_Section):
             return any(w != 0.0 for w in profile.omega)
         return self.follow == "path"
 
-    RANGES = {"count": "[1, 10000]", "spacing": "[0, 100]", "start": "[-1e6, 1e6]", "first": "[-1e6, 1e6]",
+    RANGES = {"count": "[1, 10000]", "per_process": "[0, 10000]", "spacing": "[0, 100]", "start": "[-1e6, 1e6]", "first": "[-1e6, 1e6]",
               "coordination_start": f"[0, {MAX_TIME}]"}
 
     def check(self) -> None:

@@ -73,14 +73,16 @@ def watch_coordinator(node: Node, stop: StopFlag, say: Callable[[str], None]) ->
     node.watch(node.keys.alive("coordinator"), on_change)
 
 
-def run_process(args, role: str, rid: int, build: Callable[[Node, Scenario, StopFlag], Process]) -> int:
-    """The whole life of a world or robot process; returns its exit status."""
+def run_process(args, role: str, rid: int, build: Callable[[Node, Scenario, StopFlag], Process],
+                identity: str | None = None) -> int:
+    """The whole life of a world, robot or robot host process (`identity`: the credential
+    it joins with, if not its role's); returns its exit status."""
     log = setup_logging(role, rid)
     use_one_zenoh_thread()
     zenoh_log_to_stdout()
     stop = StopFlag()
     try:
-        node = Node(BusOptions.from_args(args), role, rid)
+        node = Node(BusOptions.from_args(args), role, rid, identity=identity)
     except Exception as exc:  # zenoh could not open: bad endpoint, port in use
         log.error("cannot join the bus: %s", exc)
         return 2
@@ -100,7 +102,7 @@ def run_process(args, role: str, rid: int, build: Callable[[Node, Scenario, Stop
             log.error("%s", exc)
             return 2
         settle_memory()
-        node.announce()
+        getattr(proc, "announce", node.announce)()  # a robot host announces each of its robots
         missing = node.ready(expected_processes(scenario), stop=stop)
         if missing:
             log.warning("still not seeing %s; starting anyway", ", ".join(missing))

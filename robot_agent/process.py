@@ -9,6 +9,10 @@ neighbour's state of step k-1 (waited for by step number, unless the world lists
 neighbour as failed) and the camera fixes inside those sensors, so the run is
 deterministic. A robot that fell behind (stopped, then continued) answers the newest
 sensors it has, which is how it rejoins the current step.
+
+The same object is one agent of a robot host (`robot_agent.host`): `hosted` agents play
+their own `kill` (they leave the bus), and `own_thread` ones take their inputs on a
+thread of their own (`Inbox`), so a stall or a slow step holds back no other agent.
 """
 from __future__ import annotations
 
@@ -29,8 +33,48 @@ REHEARSAL_STEPS = 30  # throwaway steps before the run (RobotProcess.rehearse)
 STARVED_AFTER = 0.5  # s without sensors after which a jump ahead in steps is a rejoin, not a forgery
 
 
+class Inbox:
+    """A thread of one agent's own that runs its input handlers in arrival order.
+
+    zenoh runs a host's callbacks on one thread: an agent that stalls in its step there
+    would hold up every agent of the host. An agent with a `stall` or `slow` fault is
+    handed its inputs through this queue instead (one thread wake-up more per message).
+    """
+
+    def __init__(self, name: str):
+        self.items: list = []
+        self.cond = threading.Condition()
+        self.closed = False
+        self.thread = threading.Thread(target=self._loop, name=name, daemon=True)
+        self.thread.start()
+
+    def wrap(self, handler):
+        """A callback that queues `handler(*args)` for this thread."""
+        def put(*args) -> None:
+            with self.cond:
+                self.items.append((handler, args))
+                self.cond.notify()
+        return put
+
+    def _loop(self) -> None:
+        while True:
+            with self.cond:
+                while not self.items and not self.closed:
+                    self.cond.wait()
+                if self.closed:
+                    return
+                handler, args = self.items.pop(0)
+            handler(*args)
+
+    def close(self) -> None:
+        with self.cond:
+            self.closed = True
+            self.cond.notify()
+
+
 class RobotProcess:
-    def __init__(self, node: Node, scenario: Scenario, rid: int, stop: StopFlag):
+    def __init__(self, node: Node, scenario: Scenario, rid: int, stop: StopFlag, *, hosted: bool = False,
+                 own_thread: bool = False):
         if not 1 <= rid <= scenario.robots.count:
             raise ValueError(f"robot id {rid} is not in this scenario (robots are 1..{scenario.robots.count})")
         self.node = node
@@ -49,6 +93,10 @@ class RobotProcess:
         self.seq = 0
         faults = FaultSchedule.of(scenario).for_robot(rid)
         self.timing_faults = faults.of_kind("stall", "slow")
+        self.kills = faults.of_kind("kill") if hosted else []  # a lone robot's process is killed by `run`
+        self.killed = False
+        self.inbox = Inbox(f"robot-{rid}") if own_thread else None
+        wrap = self.inbox.wrap if self.inbox else (lambda handler: handler)
         self.stalled: list = []
         self.link_faults = faults.of_kind("link_loss")
         self.links_lost: list = []
@@ -58,18 +106,18 @@ class RobotProcess:
         self.lockstep = scenario.sim.mode == "lockstep"
         k = node.keys
         self.pub_state = node.publisher(k.state(rid))
-        node.subscribe(k.sensors(rid), Sensors, self.on_sensors, limits=self.limits)
+        node.subscribe(k.sensors(rid), Sensors, wrap(self.on_sensors), limits=self.limits)
         node.subscribe(k.control, Control, self.on_control, limits=self.limits)
         self.neighbour_queue = None
         self.waiting_neighbour = False  # sensors pending, the neighbour's state not yet here
         if self.nid is not None:  # read when the sensors come: one wake-up per step, not two
             self.neighbour_queue = node.subscribe_queued(k.state(self.nid), State, limits=self.limits)
-            node.watch(k.alive("robot", self.nid), self.on_neighbour_alive)
+            node.watch(k.alive("robot", self.nid), wrap(self.on_neighbour_alive))
         self.rehearse()
         self.pub_friction = None
         if scenario.estimator.shared_map:  # what each robot measured of the floor, and where
             self.pub_friction = node.publisher(k.friction(rid))
-            node.subscribe(k.friction("*"), FrictionObservation, self.on_friction, limits=self.limits)
+            node.subscribe(k.friction("*"), FrictionObservation, wrap(self.on_friction), limits=self.limits)
 
     def rehearse(self, steps: int = REHEARSAL_STEPS) -> None:
         """Run this robot's whole step path (decode, check, step, encode) on a throwaway
@@ -101,6 +149,9 @@ class RobotProcess:
             return  # closing: no step, no publication on a closing session
         if self._link_down(msg.t):
             return  # link_loss fault: lost, not queued
+        if any(fault.started(msg.t) for fault in self.kills):
+            self._die(msg.t)
+            return
         with self.lock:
             newest = self.sensors.step if self.sensors is not None else self.answered_step
             starved = time.monotonic() - self.last_sensors > STARVED_AFTER
@@ -191,6 +242,13 @@ class RobotProcess:
             for obs in self.core.take_observations():
                 self.pub_friction.put(codec.encode(obs))
 
+    def _die(self, t: float) -> None:
+        """`kill` of a hosted agent: no more answers; its host takes it off the bus (`leave`)."""
+        self.killed = True
+        self.node.event("warning", "fault_injected", f"fault: killed robot {self.rid} at t={t:.2f} s",
+                        robot=self.rid)
+        self.stop.set()
+
     def _link_down(self, t: float | None) -> bool:
         """Whether a `link_loss` fault has this robot's link down now (wall clock, like a
         real outage). It starts at the first sensors at or after its time."""
@@ -244,16 +302,26 @@ class RobotProcess:
         """Until stopped: step when a neighbour's state comes after the sensors it completes
         (polled: rare, the state usually comes first), and watch the neighbour timeout
         (the steps usually run in the sensors' callback)."""
-        timeout = self.sc.sim.neighbour_timeout
         while not self.stop.wait(NEIGHBOUR_POLL if self.waiting_neighbour else 0.05):
-            with self.lock:
-                if self.sensors is not None:
-                    self.try_step(timed_out=time.monotonic() - self.waiting_since > timeout)
+            self.poll()
         return 0
+
+    def poll(self) -> None:
+        """Step if the neighbour's state came or its timeout passed; skipped while another
+        thread is in this robot's step (a stalled agent holds no poller back)."""
+        if self.sensors is None or not self.lock.acquire(blocking=False):
+            return
+        try:
+            if self.sensors is not None:
+                self.try_step(timed_out=time.monotonic() - self.waiting_since > self.sc.sim.neighbour_timeout)
+        finally:
+            self.lock.release()
 
     def close(self) -> None:
         """Wait for a step that is running in a callback to end (the session closes next)."""
         self.stop.set()
+        if self.inbox is not None:
+            self.inbox.close()
         with self.lock:
             pass
 

@@ -1,0 +1,119 @@
+"""Robot hosts (`robots.per_process = K`): the same run whatever K, faults per robot.
+
+Real runs on loopback, read back from their MCAP files: truth and every robot's state
+are the same byte for byte for K = 1, 3 and N (ring and chain; with the ring neighbour
+in the same host and in another); a `kill` ends one agent of a host, a host that dies
+fails exactly its robots, a stalled agent does not make its host neighbours miss
+their deadlines, and an external robot joins beside hosts.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT, platoon_cmd
+from tests.runtime_helpers import Run, events, read_mcap
+
+pytestmark = pytest.mark.integration
+
+N = 5
+
+
+def _messages(run: Run, n: int) -> dict[str, list]:
+    """Truth and every robot's state as (payload, decoded) pairs, in order."""
+    topics = read_mcap(run.mcap)
+    ns = run.namespace
+    keys = {"truth": f"{ns}/world/truth", **{f"robot {i}": f"{ns}/robot/{i}/state" for i in range(1, n + 1)}}
+    return {name: [(p, json.loads(p)) for _, _, p in sorted(topics[key], key=lambda m: m[0])]
+            for name, key in keys.items()}
+
+
+@pytest.mark.parametrize("topology", ["ring", "chain"])
+def test_truth_and_states_are_byte_identical_whatever_the_robots_per_process(tmp_path, topology):
+    sets = (f"robots.count={N}", f'robots.topology="{topology}"', "sim.duration=0.6")
+    runs = {k: Run(tmp_path, "paper-platoon", *sets, f"robots.per_process={k}", seed=3, name=f"k{k}")
+            for k in (1, 3, N)}
+    results = {}
+    for k, run in runs.items():
+        code, result, err = run.wait(timeout=120)
+        assert code == 0 and result["complete"], err
+        assert (f"host process(es) of up to {k} robots" in err) == (k > 1), err
+        results[k] = _messages(run, N)
+    reference = results[1]
+    assert len(reference["truth"]) >= 60 and all(len(reference[f"robot {i}"]) == 60 for i in range(1, N + 1))
+    for k in (3, N):
+        for name, msgs in reference.items():
+            assert [d for _, d in results[k][name]] == [d for _, d in msgs], f"K={k}: {name} differs"
+            assert [p for p, _ in results[k][name]] == [p for p, _ in msgs], f"K={k}: {name} bytes differ"
+
+
+def test_a_killed_agent_fails_alone_and_an_external_robot_joins_beside_hosts(tmp_path):
+    """Robots 1-2 and 3 in two hosts, robot 4 external (started here); robot 2 is killed."""
+    run = Run(tmp_path, "paper-platoon", "robots.count=4", "sim.duration=1.0", "robots.per_process=2",
+              'faults=[{kind="kill", robot=2, t=0.3}]', extra=("--external-robot", "4"))
+    robot4 = subprocess.Popen(platoon_cmd("robot", "--id", "4", "--connect", run.endpoint, "--namespace",
+                                          run.namespace), cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True)
+    try:
+        code, result, err = run.wait(timeout=120)
+        robot4.communicate(timeout=30)
+    finally:
+        if robot4.poll() is None:
+            robot4.kill()
+    assert code == 1 and result["complete"], err
+    assert robot4.returncode == 0
+    topics = read_mcap(run.mcap)
+    evs = events(topics, run.namespace)
+    failed = [e for e in evs if e["kind"] == "robot_failed"]
+    assert {e["robot"] for e in failed} == {2}, [e["message"] for e in evs]
+    assert "liveliness token disappeared" in failed[0]["message"]  # it left the bus: not a timeout
+    assert any(e["kind"] == "fault_injected" and e["robot"] == 2 for e in evs)
+    states = {i: len(topics[f"{run.namespace}/robot/{i}/state"]) for i in range(1, 5)}
+    assert states[1] == states[3] == states[4] == 100, states  # its host neighbour went on
+    assert 25 <= states[2] <= 31, states
+    assert "failed components: robot 2" in err, err
+
+
+def _host_pid(run: Run, ids: str) -> int | None:
+    for pid in run.children():
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+        except OSError:
+            continue
+        if "robot-host" in cmd and ids in cmd:
+            return pid
+    return None
+
+
+def test_a_host_that_dies_fails_exactly_its_robots_and_the_run_names_them(tmp_path):
+    run = Run(tmp_path, "paper-platoon", "robots.count=4", "sim.duration=30", "robots.per_process=2")
+    assert run.wait_started(), "the run did not start"
+    pid = _host_pid(run, "3-4")
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
+    code, result, err = run.wait(timeout=180)
+    assert code == 1 and result["complete"], err
+    topics = read_mcap(run.mcap)
+    failed = {e["robot"] for e in events(topics, run.namespace) if e["kind"] == "robot_failed"}
+    assert failed == {3, 4}
+    assert "robot host 3-4 (exit status -9: robots 3, 4)" in err, err
+    assert [r["failed"] for r in result["robots"]] == [False, False, True, True]
+    assert len(topics[f"{run.namespace}/robot/1/state"]) == len(topics[f"{run.namespace}/robot/2/state"]) == 3000
+
+
+def test_a_stalled_agent_does_not_hold_back_its_host_neighbours_in_real_time(tmp_path):
+    """All three robots in one host; robot 2 stalls 0.5 s: it misses its deadlines, robots 1
+    and 3 (stepped by the same process) keep theirs (before hosts gave stalled agents a
+    thread of their own, a stall in zenoh's one callback thread stopped all three)."""
+    run = Run(tmp_path, "paper-platoon", "sim.duration=1.5", 'sim.mode="realtime"', "robots.per_process=3",
+              'faults=[{kind="stall", robot=2, t=0.3, duration=0.5}]')
+    code, result, err = run.wait(timeout=120)
+    assert result["complete"], err
+    by_robot = result["deadline_misses_by_robot"]
+    assert by_robot[1] >= 30, by_robot
+    assert by_robot[0] <= 5 and by_robot[2] <= 5, by_robot
