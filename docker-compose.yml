@@ -1,5 +1,6 @@
-# The paper's platoon as containers: a zenoh router and one container per process, all
-# clients of the router. The coordinator attaches (starts nothing) and waits for the others.
+# The paper's platoon, grown to five robots, as containers: a zenoh router and one container
+# per process, all clients of the router; robots 4 and 5 share one container, a robot host
+# (`platoon robot-host --ids 4-5`: two robots in one process, each with its own keys). The coordinator attaches (starts nothing) and waits for the others.
 # Run, from the repository (docs/compose.md):
 #   docker compose up --build --abort-on-container-exit --exit-code-from coordinator
 # `up` starts every service (the coordinator depends on all of them), and exits with the
@@ -31,7 +32,7 @@ services:
     <<: *platoon
     depends_on: []
     # keeps an existing set (every container must use the same one); --force makes a new one
-    command: ["platoon", "secure", "init", "/secure", "--robots", "3"]
+    command: ["platoon", "secure", "init", "/secure", "--robots", "5", "--host", "4-5"]
     volumes: ["secure:/secure"]
 
   router:
@@ -46,7 +47,7 @@ services:
 
   coordinator:
     <<: *platoon
-    command: ["platoon", "run", "paper-platoon", "--attach", "--quiet"]
+    command: ["platoon", "run", "paper-platoon", "--attach", "--quiet", "--set", "robots.count=5"]
     depends_on:  # so that `docker compose up` starts the whole topology, whatever is named
       secure-init:
         condition: service_completed_successfully
@@ -61,6 +62,8 @@ services:
       robot2:
         condition: service_started
       robot3:
+        condition: service_started
+      robots4-5:
         condition: service_started
 
   world:
@@ -84,6 +87,10 @@ services:
   robot3:
     <<: *platoon
     command: ["platoon", "robot", "--id", "3"]
+
+  robots4-5:  # a robot host: one process, one session and one credential (host-4-5) for both
+    <<: *platoon
+    command: ["platoon", "robot-host", "--ids", "4-5"]
 
 volumes:
   secure:

@@ -31,6 +31,12 @@ def groups(count: int, k: int, external: list[int] = ()) -> list[list[int]]:
     return [ids[i:i + k] for i in range(0, len(ids), k)]
 
 
+def labels(count: int, k: int, external: list[int] = ()) -> tuple[str, ...]:
+    """The `--ids` of the robot hosts a run starts (none when K = 1)."""
+    from protocol.argtypes import format_ids
+    return tuple(format_ids(g) for g in groups(count, k, external)) if k > 1 else ()
+
+
 def start_robots(launcher, count: int, k: int, external: list[int]) -> None:
     """One `platoon robot` per robot (K = 1), or one `platoon robot-host` per group."""
     for group in groups(count, k, external):

@@ -252,10 +252,11 @@ def _child_bus_args(opts: BusOptions) -> list[str]:
     return args
 
 
-def _secure(opts: BusOptions, sc, attach: bool):
+def _secure(opts: BusOptions, sc, attach: bool, hosts: tuple[str, ...] = ()):
     """Apply `--secure [DIR]`: the coordinator becomes the router that checks every password
     and applies the ACL (or, attached to someone else's router, a client with its own
-    credential). Returns the set, and whether it is a fresh one to remove at the end."""
+    credential); `hosts`: the `--ids` of the robot hosts it starts. Returns the set, and
+    whether it is a fresh one to remove at the end."""
     from coordinator import security
     from coordinator.errors import UserError
 
@@ -263,10 +264,10 @@ def _secure(opts: BusOptions, sc, attach: bool):
     if fresh and attach:
         raise UserError("--secure without DIR makes credentials for the processes this run starts; with "
                         "--attach give the set the others use: --secure DIR (`platoon secure init DIR`)")
-    sset = security.fresh_set(sc.robots.count, opts.namespace) if fresh else security.load_set(opts.secure)
+    sset = security.fresh_set(sc.robots.count, opts.namespace, hosts) if fresh else security.load_set(opts.secure)
     opts.secure = str(sset.folder.resolve())
     try:
-        sset.check_covers(sc.robots.count, router=bool(opts.listen))
+        sset.check_covers(sc.robots.count, router=bool(opts.listen), hosts=hosts)
         if opts.listen:
             opts.mode = "router"
             opts.extra.update(sset.router_settings(opts.namespace, sc.robots.count, sc.robots.topology))
@@ -365,7 +366,8 @@ def run(args) -> int:
         opts.listen = [DEFAULT_ENDPOINT]
     if not args.attach and (args.hub or sc.robots.count >= HUB_FROM):
         opts.mode = "router"  # a full mesh of N peers is N^2/2 links: from HUB_FROM robots on, one hub
-    secure_set, fresh_set = _secure(opts, sc, args.attach) if opts.secure is not None else (None, False)
+    labels = () if args.attach else hosts_mod.labels(sc.robots.count, per_process, external)
+    secure_set, fresh_set = _secure(opts, sc, args.attach, labels) if opts.secure is not None else (None, False)
     record = sc.recorder.enabled
     record_path = Path(args.record or f"runs/{sc.name}.mcap")
     stop = StopFlag()

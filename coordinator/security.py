@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from coordinator.errors import UserError
+from protocol.argtypes import format_ids, parse_ids, robot_ids
 from protocol.bus import check_namespace, data_path_settings, identity_of
 from protocol.keys import DEFAULT_NAMESPACE
 
@@ -49,8 +50,16 @@ class Grant:
     serve: tuple[str, ...] = ()      # declare a queryable, receive queries, reply
 
 
-def grants(robots: int, topology: str = "ring") -> dict[str, Grant]:
-    """The access-control table by identity: the contract's publishers and subscribers."""
+def host_grant(robot_grants: list[Grant]) -> Grant:
+    """A robot host's grant: what its robots may do, together, and nothing else."""
+    merged = {f: tuple(dict.fromkeys(k for g in robot_grants for k in getattr(g, f)))
+              for f in Grant.__dataclass_fields__}
+    return Grant(**merged)
+
+
+def grants(robots: int, topology: str = "ring", hosts: tuple[str, ...] = ()) -> dict[str, Grant]:
+    """The access-control table by identity: the contract's publishers and subscribers;
+    `hosts`: robot hosts' `--ids` (`1-25`), each one identity for all of its robots."""
     out = {
         # the coordinator is trusted: it may watch everything, and alone controls the run
         "coordinator": Grant(publish=("sim/control", "events/coordinator/0"), subscribe=("**",),
@@ -72,13 +81,15 @@ def grants(robots: int, topology: str = "ring") -> dict[str, Grant]:
         out[identity_of("robot", rid)] = Grant(
             publish=(f"robot/{rid}/state", f"robot/{rid}/friction", f"events/robot/{rid}"), subscribe=subscribe,
             tokens=(f"alive/robot/{rid}", f"ready/robot/{rid}"), watch=("alive/**",), query=("config",))
+    for label in hosts:
+        out[identity_of("host", label)] = host_grant([out[identity_of("robot", r)] for r in parse_ids(label)])
     return out
 
 
-def access_control(namespace: str, robots: int, topology: str = "ring") -> dict:
+def access_control(namespace: str, robots: int, topology: str = "ring", hosts: tuple[str, ...] = ()) -> dict:
     """zenoh's `access_control` config: default deny, one policy per identity (user name)."""
     rules, subjects, policies = [], [], []
-    for who, g in grants(robots, topology).items():
+    for who, g in grants(robots, topology, hosts).items():
         mine = []
         for name, flow, messages, keys in (
                 ("pub", "ingress", ["put"], g.publish),
@@ -115,16 +126,23 @@ class SecuritySet:
     robots: int
     namespace: str
     tls: bool
+    hosts: tuple[str, ...] = ()  # robot hosts' `--ids`, one credential each
 
     def identities(self) -> list[str]:
-        return list(SERVICES) + [identity_of("robot", i) for i in range(1, self.robots + 1)]
+        return (list(SERVICES) + [identity_of("robot", i) for i in range(1, self.robots + 1)]
+                + [identity_of("host", h) for h in self.hosts])
 
-    def check_covers(self, robots: int, router: bool) -> None:
-        """A user error unless every process of a run of `robots` has a credential (and, for
-        the host that runs the router, the password dictionary is there)."""
+    def check_covers(self, robots: int, router: bool, hosts: tuple[str, ...] = ()) -> None:
+        """A user error unless every process of a run of `robots` (and robot `hosts`) has a
+        credential (and, for the host that runs the router, the password dictionary is there)."""
         if robots > self.robots:
             raise UserError(f"the security set {self.folder} has credentials for {self.robots} robot(s), the "
                             f"scenario has {robots}: make one with `platoon secure init DIR --robots {robots}`")
+        absent = [h for h in hosts if h not in self.hosts]
+        if absent:
+            flags = " ".join(f"--host {h}" for h in hosts)
+            raise UserError(f"the security set {self.folder} has no credential for robot host {absent[0]}: make "
+                            f"one with `platoon secure init DIR --robots {robots} {flags}`")
         missing = [i for i in self.identities() if not (self.folder / f"{i}.json").is_file()]
         if missing:
             raise UserError(f"the security set {self.folder} has no credential for {', '.join(missing)}")
@@ -136,7 +154,7 @@ class SecuritySet:
         """Config paths -> values that make a router authenticate and apply the ACL."""
         out: dict[str, object] = {
             "transport/auth/usrpwd": {"dictionary_file": str((self.folder / PASSWORDS).resolve())},
-            "access_control": access_control(namespace, robots, topology),
+            "access_control": access_control(namespace, robots, topology, self.hosts),
         }
         if self.tls:
             tls = (self.folder / TLS_DIR).resolve()
@@ -149,7 +167,8 @@ def load_set(folder: str | os.PathLike) -> SecuritySet:
     path = Path(folder)
     try:
         meta = json.loads((path / SET_FILE).read_text())
-        return SecuritySet(path, int(meta["robots"]), str(meta["namespace"]), bool(meta.get("tls")))
+        return SecuritySet(path, int(meta["robots"]), str(meta["namespace"]), bool(meta.get("tls")),
+                           tuple(str(h) for h in meta.get("hosts", ())))
     except FileNotFoundError:
         raise UserError(f"{path} is not a security set (no {SET_FILE}; make one with "
                         "`platoon secure init DIR`)") from None
@@ -193,12 +212,15 @@ def _make_tls(folder: Path, hosts: list[str]) -> None:
 
 
 def init_set(folder: str | os.PathLike, robots: int, namespace: str = DEFAULT_NAMESPACE,
-             tls_hosts: list[str] | None = None, topology: str = "ring") -> SecuritySet:
+             tls_hosts: list[str] | None = None, topology: str = "ring", hosts: tuple[str, ...] = ()) -> SecuritySet:
     """Write a fresh security set into `folder` (created, or emptied of an older set)."""
     path = Path(folder)
+    beyond = [h for h in hosts if parse_ids(h)[-1] > robots]
+    if beyond:
+        raise UserError(f"robot host {beyond[0]} has robots beyond the set's {robots} (--robots)")
     path.mkdir(mode=0o700, parents=True, exist_ok=True)
     os.chmod(path, 0o700)
-    sset = SecuritySet(path, robots, namespace, bool(tls_hosts))
+    sset = SecuritySet(path, robots, namespace, bool(tls_hosts), tuple(hosts))
     if tls_hosts:
         _make_tls(path, tls_hosts)
     lines = []
@@ -222,13 +244,13 @@ def init_set(folder: str | os.PathLike, robots: int, namespace: str = DEFAULT_NA
                    "// zenoh router config of a platoon-sim security set (docs/runtime.md, Security)\n"
                    + json.dumps(router, indent=2) + "\n")
     _write_private(path / SET_FILE, json.dumps({"robots": robots, "namespace": namespace, "tls": bool(tls_hosts),
-                                                "topology": topology}, indent=2) + "\n")
+                                                "topology": topology, "hosts": list(hosts)}, indent=2) + "\n")
     return sset
 
 
-def fresh_set(robots: int, namespace: str) -> SecuritySet:
+def fresh_set(robots: int, namespace: str, hosts: tuple[str, ...] = ()) -> SecuritySet:
     """A set in a new temporary folder, for one `platoon run --secure` (removed by the caller)."""
-    return init_set(tempfile.mkdtemp(prefix="platoon-secure-"), robots, namespace)
+    return init_set(tempfile.mkdtemp(prefix="platoon-secure-"), robots, namespace, hosts=hosts)
 
 
 # ---------------------------------------------------------------------------- `platoon secure`
@@ -243,6 +265,9 @@ def add_arguments(p) -> None:
     q.add_argument("--tls", action="append", default=[], metavar="HOST",
                    help="also make a CA and a router certificate for HOST (repeatable; needs openssl); "
                         "then use tls/HOST:PORT endpoints")
+    q.add_argument("--host", dest="hosts", action="append", type=robot_ids, default=[], metavar="IDS",
+                   help="also a credential for a robot host of these robots, e.g. 1-25 (repeatable; "
+                        "`platoon robot-host --ids 1-25`): it may publish and read only its robots' keys")
     q.add_argument("--force", action="store_true", help="replace an existing set (every host needs the new one)")
 
 
@@ -259,7 +284,7 @@ def run(args) -> int:
         print(f"{path}: security set for {sset.robots} robot(s) in namespace {sset.namespace} already there "
               "(kept; --force replaces it)")
         return 0
-    sset = init_set(path, args.robots, args.namespace, args.tls)
+    sset = init_set(path, args.robots, args.namespace, args.tls, hosts=tuple(format_ids(h) for h in args.hosts))
     print(f"{path}: security set for {sset.robots} robot(s) in namespace {sset.namespace}"
           f"{', TLS for ' + ', '.join(args.tls) if args.tls else ''}")
     print(f"  router:  zenohd -c {path / ROUTER_CONFIG}   or   platoon router --zenoh-config {path / ROUTER_CONFIG}"

@@ -47,7 +47,7 @@ def _port(endpoint: str) -> int:
 
 def test_compose_file_parses_and_names_only_real_commands():
     services = _services()
-    assert {"router", "coordinator", "world", "recorder", "robot1", "robot2", "robot3"} <= set(services)
+    assert {"router", "coordinator", "world", "recorder", "robot1", "robot2", "robot3", "robots4-5"} <= set(services)
     zenoh_pin = next(d for d in tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
                      if d.startswith("eclipse-zenoh"))
     version = services["router"]["image"].split(":")[1]
@@ -197,7 +197,8 @@ def test_compose_topology_runs_against_a_router(tmp_path):
             assert procs[name].returncode == 0, (tmp_path / f"{name}.log").read_text()
         topics = read_mcap(tmp_path / "paper-platoon.mcap")
         assert len(topics["platoon/world/truth"]) > 100
-        assert {f"platoon/robot/{i}/state" for i in (1, 2, 3)} <= set(topics)
+        assert {f"platoon/robot/{i}/state" for i in (1, 2, 3, 4, 5)} <= set(topics)
+        assert procs["robots4-5"].wait(timeout=20) == 0, (tmp_path / "robots4-5.log").read_text()
     finally:
         terminate(list(procs.values()))
         for f in logs.values():
