@@ -56,24 +56,22 @@ def _direct(fn):
     return zenoh.handlers.Callback(fn, indirect=False)
 
 
-def robot_main(ns: str, connect: str, rid: int, n: int, platoon: bool, combined: bool = False) -> None:
-    import zenoh
-
+def robot_main(ns: str, connect: str, rids: list[int], n: int, platoon: bool, combined: bool = False) -> None:
+    """Robots `rids` in this process (packed: one session, each robot its own keys)."""
     s = _session(None, [connect])
-    pub = s.declare_publisher(f"{ns}/robot/{rid}/out")
-    key = f"{ns}/robots/in" if combined else f"{ns}/robot/{rid}/in"
-    subs = [s.declare_subscriber(key, _direct(lambda sample: pub.put(PAYLOAD_OUT)))]
-    if platoon and n > 1:
-        pred = n if rid == 1 else rid - 1
-        subs.append(s.declare_subscriber(f"{ns}/robot/{pred}/out", _direct(lambda sample: None)))
-    token = s.liveliness().declare_token(f"{ns}/alive/robot/{rid}")
+    entities = []
+    for rid in rids:
+        pub = s.declare_publisher(f"{ns}/robot/{rid}/out")
+        key = f"{ns}/robots/in" if combined else f"{ns}/robot/{rid}/in"
+        entities += [pub, s.declare_subscriber(key, _direct(lambda sample, pub=pub: pub.put(PAYLOAD_OUT)))]
+        if platoon and n > 1:
+            pred = n if rid == 1 else rid - 1
+            entities.append(s.declare_subscriber(f"{ns}/robot/{pred}/out", _direct(lambda sample: None)))
+        entities.append(s.liveliness().declare_token(f"{ns}/alive/robot/{rid}"))
     sys.stdin.read()  # until the parent closes our stdin
-    for sub in subs:
-        sub.undeclare()
-    token.undeclare()
-    pub.undeclare()
+    for e in reversed(entities):
+        e.undeclare()
     s.close()
-    del zenoh
 
 
 def recorder_main(ns: str, connect: str, bundled: bool = False) -> None:
@@ -93,10 +91,11 @@ def recorder_main(ns: str, connect: str, bundled: bool = False) -> None:
 
 
 def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: int = 100,
-                      combined: bool = False, bundled: bool = False) -> float:
+                      combined: bool = False, bundled: bool = False, per_process: int = 1) -> float:
     """Lockstep steps per second of the floor for `n` robots (world in this process);
     `combined`: one message for all robots per step instead of one each; `bundled`: the
-    recorder gets one message per step from the world instead of subscribing to all."""
+    recorder gets one message per step from the world instead of subscribing to all;
+    `per_process`: robots packed K to a process (robot hosts), each with its own keys."""
     ns = f"floor{_free_port()}"
     ep = f"tcp/127.0.0.1:{_free_port()}"
     world = _session(ep, [])
@@ -124,14 +123,16 @@ def floor_steps_per_s(n: int, platoon: bool = True, steps: int = 600, warmup: in
     live = world.liveliness().declare_subscriber(f"{ns}/alive/**", lambda s: alive.add(str(s.key_expr)))
     kids = []
     try:
-        roles = [["robot", str(i)] for i in range(1, n + 1)] + ([["recorder", "0"]] if platoon else [])
+        k = max(1, per_process)
+        roles = ([["robot", ",".join(map(str, range(i, min(n, i + k - 1) + 1)))] for i in range(1, n + 1, k)]
+                 + ([["recorder", "0"]] if platoon else []))
         for role in roles:
             kids.append(subprocess.Popen([sys.executable, __file__, "--child", ns, ep, str(n),
                                           "1" if platoon else "0", "1" if combined else "0",
                                           "1" if bundled else "0", *role],
                                          stdin=subprocess.PIPE))
         deadline = time.monotonic() + 120
-        while len(alive) < len(roles) and time.monotonic() < deadline:
+        while len(alive) < n + (1 if platoon else 0) and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.5 + 0.02 * n)  # let the peers mesh
         t0 = None
@@ -174,7 +175,7 @@ def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
         ns, ep, n, platoon, combined, bundled, role, rid = sys.argv[2:10]
         if role == "robot":
-            robot_main(ns, ep, int(rid), int(n), platoon == "1", combined == "1")
+            robot_main(ns, ep, [int(r) for r in rid.split(",")], int(n), platoon == "1", combined == "1")
         else:
             recorder_main(ns, ep, bundled == "1")
         return

@@ -55,6 +55,15 @@ def describe(count: int, k: int, picked: bool, external: list[int] = ()) -> str:
     return f"robots: {n} host process(es) of up to {k} robots each ({why})"
 
 
+def say_exited(exited, said: set[str], console) -> None:
+    """Say once, as it happens, that a robot host died and which robots fail with it."""
+    for c in exited:
+        if c.role == "robot-host" and c.name not in said:
+            said.add(c.name)
+            console.print(f"[red]error[/] the {c.name} process exited (status {c.proc.returncode}): "
+                          f"robots {', '.join(map(str, c.ids))} fail with it")
+
+
 def failed_names(crashed, robots_failed: set[int]) -> list[str]:
     """The failed components to name at the end: a robot host that died with its robots,
     then every other failed robot (a lone robot's process with its exit status)."""

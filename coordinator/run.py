@@ -457,10 +457,7 @@ def run(args) -> int:
                             console.print(f"[red]error[/] the {c.name} process exited "
                                           f"(status {c.proc.returncode}); its log ends:\n{c.tail()}")
                             stop.set()
-                        elif c.role == "robot-host" and c.name not in hosts_gone:
-                            hosts_gone.add(c.name)  # said once; its robots fail with it (the world says so too)
-                            console.print(f"[red]error[/] the {c.name} process exited (status "
-                                          f"{c.proc.returncode}): robots {', '.join(map(str, c.ids))} fail with it")
+                    hosts_mod.say_exited(launcher.exited(), hosts_gone, console)
             progress.update(task, completed=min(coord.step, steps))
         coord.run_wall_s = time.monotonic() - coord.started_at
         now = cpu_by_role(launcher)
