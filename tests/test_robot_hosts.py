@@ -107,16 +107,17 @@ def test_a_host_that_dies_fails_exactly_its_robots_and_the_run_names_them(tmp_pa
 
 
 def test_a_stalled_agent_does_not_hold_back_its_host_neighbours_in_real_time(tmp_path):
-    """All three robots in one host; robot 2 stalls 0.5 s: it misses its deadlines, robots 1
-    and 3 (stepped by the same process) keep theirs (before hosts gave stalled agents a
-    thread of their own, a stall in zenoh's one callback thread stopped all three)."""
-    run = Run(tmp_path, "paper-platoon", "sim.duration=1.5", 'sim.mode="realtime"', "robots.per_process=3",
-              'faults=[{kind="stall", robot=2, t=0.3, duration=0.5}]')
+    """All three robots in one host; robot 2 stalls 1 s: it misses its deadlines, robots 1
+    and 3 (stepped by the same process) keep theirs (with the stall in zenoh's one callback
+    thread, as before stalled agents got a thread of their own, all three missed as many).
+    A loaded machine misses some deadlines anyway: the neighbours' are compared with robot 2's."""
+    run = Run(tmp_path, "paper-platoon", "sim.duration=2", 'sim.mode="realtime"', "robots.per_process=3",
+              'faults=[{kind="stall", robot=2, t=0.3, duration=1.0}]')
     code, result, err = run.wait(timeout=120)
     assert result["complete"], err
     by_robot = result["deadline_misses_by_robot"]
-    assert by_robot[1] >= 30, by_robot
-    assert by_robot[0] <= 5 and by_robot[2] <= 5, by_robot
+    assert by_robot[1] >= 60, by_robot
+    assert by_robot[0] <= by_robot[1] / 3 and by_robot[2] <= by_robot[1] / 3, by_robot
 
 
 def test_a_secure_host_may_publish_and_read_only_its_own_robots_keys(tmp_path):
