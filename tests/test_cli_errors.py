@@ -47,6 +47,11 @@ CASES = [
     (["record", "--out", "x.mcap", "--namespace", "a/**"], "a/**"),
     (["replay", "any.mcap", "--wait", "nan"], "--wait"),
     (["robot", "--id", "0"], "--id"),
+    (["robot-host", "--ids", "3-1"], "3-1"),
+    (["robot-host", "--ids", "1-x"], "1-x"),
+    (["run", "paper-single", "--robots-per-process", "0"], "--robots-per-process"),
+    (["run", "paper-single", "--set", "robots.per_process=-1"], "robots.per_process"),
+    (["secure", "init", "{folder}/s", "--robots", "2", "--host", "2-3"], "2-3"),
     (["router", "--listen", "garbage"], "garbage"),
     (["run", "paper-single", "--seed", "-1"], "sim.seed"),
 ]
