@@ -4,7 +4,8 @@ Real runs on loopback, read back from their MCAP files: truth and every robot's 
 are the same byte for byte for K = 1, 3 and N (ring and chain; with the ring neighbour
 in the same host and in another); a `kill` ends one agent of a host, a host that dies
 fails exactly its robots, a stalled agent does not make its host neighbours miss
-their deadlines, and an external robot joins beside hosts.
+their deadlines, an external robot joins beside hosts, a host's credential reaches only
+its robots' keys, and two hosts on two "machines" (network namespaces) give the same run.
 """
 from __future__ import annotations
 
@@ -12,12 +13,16 @@ import json
 import os
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import ROOT, platoon_cmd, run_platoon, wait_for
+from coordinator.launcher import terminate
+from tests.conftest import ROOT, free_port, platoon_cmd, run_platoon
 from tests.runtime_helpers import Run, events, read_mcap
+from tests.test_netns import VethHost, _can_make_namespaces
+from tests.test_security import _forged_state, _session
 
 pytestmark = pytest.mark.integration
 
@@ -123,8 +128,6 @@ def test_a_stalled_agent_does_not_hold_back_its_host_neighbours_in_real_time(tmp
 def test_a_secure_host_may_publish_and_read_only_its_own_robots_keys(tmp_path):
     """Attacker: the credential of the host of robots 1-2 forges robot 3's state every step
     and listens for robot 3's sensors. The router refuses both; the host's own robots run."""
-    from tests.test_security import _forged_state, _session
-
     folder = tmp_path / "set"
     done = run_platoon("secure", "init", str(folder), "--robots", "3", "--host", "1-2")
     assert done.returncode == 0, done.stderr
@@ -165,3 +168,56 @@ def test_a_secure_host_may_publish_and_read_only_its_own_robots_keys(tmp_path):
     states = [json.loads(p) for _, _, p in read_mcap(run.mcap)[f"{ns}/robot/3/state"]]
     assert len(states) == 300 and [s["seq"] for s in states] == list(range(300))
     assert not any(s["mu_estimate"] == 0.5 and s["tau_r"] == 0.12 for s in states), "a forged state was recorded"
+
+
+def test_two_hosts_in_their_own_network_namespaces_run_against_one_world(tmp_path):
+    """Robots 1-3 and 4-6 on two "machines" (network namespaces joined by veth pairs), the
+    world, recorder and coordinator on a third, through one router: the run is the same,
+    byte for byte, as all six robots on one machine."""
+    assert _can_make_namespaces(), "this test needs root and iproute2 (both are on the test machines)"
+    sets = ("robots.count=6", "sim.duration=1")
+    local = Run(tmp_path, "paper-platoon", *sets, name="local")
+    port = free_port()
+    machines = [VethHost(port), VethHost(port + 1)]
+    ns = f"hh{port}"
+    procs: dict[str, subprocess.Popen] = {}
+    logs = {}
+
+    def start(name: str, args: list[str], connect: str, prefix: list[str] = ()) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1", PLATOON_ZENOH_MODE="client", PLATOON_ZENOH_CONNECT=connect,
+                   PLATOON_NAMESPACE=ns)
+        logs[name] = open(tmp_path / f"{name}.log", "w")
+        procs[name] = subprocess.Popen([*prefix, sys.executable, "-m", "coordinator.cli", *args], cwd=ROOT, env=env,
+                                       stdout=logs[name], stderr=subprocess.STDOUT)
+
+    mcap = tmp_path / "hosts.mcap"
+    here = f"tcp/127.0.0.1:{port}"
+    try:
+        start("router", ["router", "--listen", f"tcp/0.0.0.0:{port}"], here)
+        run_args = ["run", "paper-platoon", "--attach", "--quiet", "--json"]
+        for s in sets:
+            run_args += ["--set", s]
+        start("coordinator", run_args, here)
+        start("world", ["world"], here)
+        start("recorder", ["record", "--out", str(mcap)], here)
+        for machine, ids in zip(machines, ("1-3", "4-6")):
+            start(f"host{ids}", ["robot-host", "--ids", ids], f"tcp/{machine.host_ip}:{port}",
+                  prefix=["ip", "netns", "exec", machine.ns])
+        code = procs["coordinator"].wait(timeout=120)
+        out = (tmp_path / "coordinator.log").read_text()
+        assert code == 0, out
+        for name in ("world", "recorder", "host1-3", "host4-6"):
+            assert procs[name].wait(timeout=20) == 0, (tmp_path / f"{name}.log").read_text()
+    finally:
+        terminate(list(procs.values()))
+        for f in logs.values():
+            f.close()
+        for machine in machines:
+            machine.remove()
+    code, _, err = local.wait()
+    assert code == 0, err
+    topics, reference = read_mcap(mcap), read_mcap(local.mcap)
+    for key in ["world/truth"] + [f"robot/{i}/state" for i in range(1, 7)]:
+        mine = [p for _, _, p in sorted(topics[f"{ns}/{key}"], key=lambda m: m[0])]
+        theirs = [p for _, _, p in sorted(reference[f"{local.namespace}/{key}"], key=lambda m: m[0])]
+        assert len(mine) >= 100 and mine == theirs, key
