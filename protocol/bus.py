@@ -571,6 +571,12 @@ class Node:
             except Exception:
                 pass
 
+    def take_declared(self) -> list:
+        """Hand over what this node declared so far (a robot host keeps its process-wide
+        watch of the coordinator when the robot whose node it was made on leaves)."""
+        out, self._declared = self._declared, []
+        return out
+
     def leave(self) -> None:
         """Undeclare everything this node declared (its tokens go: to the others it is gone);
         the session stays open (a robot host's other agents share it)."""

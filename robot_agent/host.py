@@ -29,6 +29,7 @@ class RobotHost:
             raise ValueError(f"robot id {bad[0]} is not in this scenario (robots are 1..{scenario.robots.count})")
         self.node = node
         self.stop = stop
+        self.process_entities = node.take_declared()  # the coordinator watch: the host's, not robot 1's
         self.agents: list[RobotProcess] = []
         slow = {w.robot for w in FaultSchedule.of(scenario).of_kind("stall", "slow")}
         for rid in ids:
@@ -67,6 +68,11 @@ class RobotHost:
         for agent in self.agents[1:]:
             agent.node.report_rejected()
             agent.node.leave()
+        for entity in self.process_entities:
+            try:
+                entity.undeclare()
+            except Exception:
+                pass
 
 
 def run(args) -> int:

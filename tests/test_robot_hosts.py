@@ -58,9 +58,10 @@ def test_truth_and_states_are_byte_identical_whatever_the_robots_per_process(tmp
 
 
 def test_a_killed_agent_fails_alone_and_an_external_robot_joins_beside_hosts(tmp_path):
-    """Robots 1-2 and 3 in two hosts, robot 4 external (started here); robot 2 is killed."""
+    """Robots 1-2 and 3 in two hosts, robot 4 external (started here); robot 1 is killed (the
+    robot whose node the host process opened its session with: the others keep it)."""
     run = Run(tmp_path, "paper-platoon", "robots.count=4", "sim.duration=1.0", "robots.per_process=2",
-              'faults=[{kind="kill", robot=2, t=0.3}]', extra=("--external-robot", "4"))
+              'faults=[{kind="kill", robot=1, t=0.3}]', extra=("--external-robot", "4"))
     robot4 = subprocess.Popen(platoon_cmd("robot", "--id", "4", "--connect", run.endpoint, "--namespace",
                                           run.namespace), cwd=ROOT, stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True)
@@ -75,13 +76,14 @@ def test_a_killed_agent_fails_alone_and_an_external_robot_joins_beside_hosts(tmp
     topics = read_mcap(run.mcap)
     evs = events(topics, run.namespace)
     failed = [e for e in evs if e["kind"] == "robot_failed"]
-    assert {e["robot"] for e in failed} == {2}, [e["message"] for e in evs]
+    assert {e["robot"] for e in failed} == {1}, [e["message"] for e in evs]
     assert "liveliness token disappeared" in failed[0]["message"]  # it left the bus: not a timeout
-    assert any(e["kind"] == "fault_injected" and e["robot"] == 2 for e in evs)
+    assert any(e["kind"] == "fault_injected" and e["robot"] == 1 for e in evs)
     states = {i: len(topics[f"{run.namespace}/robot/{i}/state"]) for i in range(1, 5)}
-    assert states[1] == states[3] == states[4] == 100, states  # its host neighbour went on
-    assert 25 <= states[2] <= 31, states
-    assert "failed components: robot 2" in err, err
+    assert states[2] == states[3] == states[4] == 100, states  # its host neighbour went on
+    assert 25 <= states[1] <= 31, states
+    assert any(e["kind"] == "neighbour_lost" and e["robot"] == 2 for e in evs)  # robot 2 followed robot 1
+    assert "failed components: robot 1" in err, err
 
 
 def _host_pid(run: Run, ids: str) -> int | None:
