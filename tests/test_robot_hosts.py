@@ -223,3 +223,14 @@ def test_two_hosts_in_their_own_network_namespaces_run_against_one_world(tmp_pat
         mine = [p for _, _, p in sorted(topics[f"{ns}/{key}"], key=lambda m: m[0])]
         theirs = [p for _, _, p in sorted(reference[f"{local.namespace}/{key}"], key=lambda m: m[0])]
         assert len(mine) >= 100 and mine == theirs, key
+
+
+def test_a_hundred_robots_run_in_hosts_the_run_picks_and_lose_nothing(tmp_path):
+    run = Run(tmp_path, "paper-platoon", "robots.count=100", "sim.duration=0.3")
+    code, result, err = run.wait(timeout=180)
+    assert code == 0 and result["complete"], err
+    assert "robots: 4 host process(es) of up to 25 robots each (picked from 100 robots" in err, err
+    assert result["missing"] == {} and not result["missing_truth_steps"], result["missing"]
+    topics = read_mcap(run.mcap)
+    assert all(len(topics[f"{run.namespace}/robot/{i}/state"]) == 30 for i in range(1, 101))
+    assert len(topics[f"{run.namespace}/world/truth"]) >= 30
