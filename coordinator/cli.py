@@ -39,6 +39,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("platoon_sim.coordinator.sweep", "run a scenario in-process (no zenoh) over a grid of values, fast"),
     "world": ("platoon_sim.world.process", "the world process (true dynamics and camera); started by `run`"),
     "robot": ("platoon_sim.robot_agent.process", "one robot's process (encoders, odometry, controller, limiter)"),
+    "robot-host": ("platoon_sim.robot_agent.host", "several robots in one process, each with its own keys (docs/runtime.md)"),
     "record": ("platoon_sim.recorder.record.process", "record everything on the bus to an MCAP file"),
     "replay": ("platoon_sim.recorder.replay.command", "republish a recording on zenoh with its original timing"),
     "info": ("platoon_sim.recorder.read.info", "duration, channels, counts and scenario of a recording"),
@@ -54,7 +55,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 #: the commands `platoon run` starts as its children (protocol/runtime/orphans.py)
-CHILD_ROLES = ("world", "robot", "record")
+CHILD_ROLES = ("world", "robot", "robot-host", "record")
 
 
 def _command(name: str):

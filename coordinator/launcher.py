@@ -16,10 +16,18 @@ class Child:
     rid: int
     proc: subprocess.Popen
     log_path: Path
+    ids: tuple[int, ...] = ()  # the robots of a robot host
 
     @property
     def name(self) -> str:
+        if self.role == "robot-host":
+            return f"robot host {self.label}"
         return f"robot {self.rid}" if self.role == "robot" else self.role
+
+    @property
+    def label(self) -> str:
+        from platoon_sim.protocol.runtime.argtypes import format_ids
+        return format_ids(list(self.ids))
 
     def tail(self, lines: int = 8) -> str:
         try:
@@ -59,18 +67,23 @@ class Launcher:
         os.chmod(log_dir, 0o700)  # a child's log is for this user alone (it may name the bus, a set)
         byte_compile()
 
-    def start(self, role: str, rid: int = 0, extra: list[str] = ()) -> Child:
+    def start(self, role: str, rid: int = 0, extra: list[str] = (), ids: tuple[int, ...] = ()) -> Child:
+        """`platoon ROLE`; a robot is `--id rid`, a robot host `--ids` of `ids`."""
+        from platoon_sim.protocol.runtime.argtypes import format_ids
+
         args = [sys.executable, "-m", "platoon_sim.coordinator.cli", role, *extra, *self.bus_args]
         if role == "robot":
             args += ["--id", str(rid)]
-        name = f"{role}-{rid}" if role == "robot" else role
+        elif role == "robot-host":
+            args += ["--ids", format_ids(list(ids))]
+        name = f"{role}-{rid}" if role == "robot" else f"{role}-{format_ids(list(ids))}" if ids else role
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "w", opener=lambda path, flags: os.open(path, flags, 0o600))
         env = dict(os.environ, PYTHONUNBUFFERED="1", PLATOON_PARENT_PID=str(os.getpid()))  # protocol/orphans.py
         proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                 start_new_session=True)
         log.close()
-        child = Child(role, rid, proc, log_path)
+        child = Child(role, rid, proc, log_path, tuple(ids))
         self.children.append(child)
         return child
 

@@ -29,6 +29,7 @@ from platoon_sim.protocol.wire.messages import WORLD_EVENT_KINDS, CameraPoses, C
 from platoon_sim.analysis.summary import RunSummary, results_table, table_title
 from platoon_sim.protocol.runtime.bus import ENV_CONFIG_DIGEST, config_digest
 from platoon_sim.coordinator.ending import SummaryGate, recording_fault
+from platoon_sim.protocol.runtime.argtypes import bounded
 
 MAX_PRINTED_REJECTS = 5
 # the end of a run is the world's summary, its last message: the stop goes out after it (the
@@ -74,6 +75,9 @@ def add_arguments(p) -> None:
                    help="the coordinator routes every message and the children are its zenoh clients "
                         f"(one link each instead of a full mesh of peers; the default from {HUB_FROM} robots on, "
                         "and what --secure does; docs/runtime.md)")
+    p.add_argument("--robots-per-process", type=bounded(int, 1, 10000, "a robot count"), default=None, metavar="K",
+                   help="run the robots K to a process (robot hosts; robots.per_process; default: 1 below "
+                        "31 robots, else picked by the run; docs/runtime.md)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
     add_bus_args(p)
@@ -278,10 +282,11 @@ def _child_bus_args(opts: BusOptions) -> list[str]:
     return args
 
 
-def _secure(opts: BusOptions, sc, attach: bool):
+def _secure(opts: BusOptions, sc, attach: bool, hosts: tuple[str, ...] = ()):
     """Apply `--secure [DIR]`: the coordinator becomes the router that checks every password
     and applies the ACL (or, attached to someone else's router, a client with its own
-    credential). Returns the set, and whether it is a fresh one to remove at the end."""
+    credential); `hosts`: the `--ids` of the robot hosts it starts. Returns the set, and
+    whether it is a fresh one to remove at the end."""
     from platoon_sim.coordinator import security
     from platoon_sim.protocol.errors import UserError
 
@@ -289,10 +294,10 @@ def _secure(opts: BusOptions, sc, attach: bool):
     if fresh and attach:
         raise UserError("--secure without DIR makes credentials for the processes this run starts; with "
                         "--attach give the set the others use: --secure DIR (`platoon secure init DIR`)")
-    sset = security.fresh_set(sc.robots.count, opts.namespace) if fresh else security.load_set(opts.secure)
+    sset = security.fresh_set(sc.robots.count, opts.namespace, hosts) if fresh else security.load_set(opts.secure)
     opts.secure = str(sset.folder.resolve())
     try:
-        sset.check_covers(sc.robots.count, router=bool(opts.listen))
+        sset.check_covers(sc.robots.count, router=bool(opts.listen), hosts=hosts)
         if opts.listen:
             opts.mode = "router"
             opts.extra.update(sset.router_settings(opts.namespace, sc.robots.count, sc.robots.topology))
@@ -327,7 +332,7 @@ def cpu_by_role(launcher) -> dict[str, float]:
             fields = open(f"/proc/{c.proc.pid}/stat").read().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        role = "robots" if c.role == "robot" else c.role
+        role = "robots" if c.role in ("robot", "robot-host") else c.role
         out[role] = out.get(role, 0.0) + (int(fields[11]) + int(fields[12])) / tck
     return out
 
@@ -369,6 +374,7 @@ def run(args) -> int:
     from platoon_sim.protocol.errors import UserError
     from platoon_sim.coordinator.launcher import Launcher
     from platoon_sim.coordinator.scenarios import load_scenario
+    from platoon_sim.coordinator import hosts as hosts_mod
 
     console = Console(stderr=True, width=None if sys.stderr.isatty() else 140)
     overrides = list(args.overrides)
@@ -376,7 +382,10 @@ def run(args) -> int:
         overrides.append(f'sim.mode="{args.mode}"')
     if args.no_record:
         overrides.append("recorder.enabled=false")
+    if args.robots_per_process:
+        overrides.append(f"robots.per_process={args.robots_per_process}")
     sc = load_scenario(args.scenario, overrides, args.seed)
+    per_process, picked = hosts_mod.per_process(sc.robots.count, sc.robots.per_process)
     if args.foxglove and (args.attach or not sc.recorder.enabled):
         raise UserError("--foxglove is served by the recorder: "
                         + ("give it to the `platoon record` you start (--attach starts none)" if args.attach
@@ -392,7 +401,8 @@ def run(args) -> int:
         opts.listen = [DEFAULT_ENDPOINT]
     if not args.attach and (args.hub or sc.robots.count >= HUB_FROM):
         opts.mode = "router"  # a full mesh of N peers is N^2/2 links: from HUB_FROM robots on, one hub
-    secure_set, fresh_set = _secure(opts, sc, args.attach) if opts.secure is not None else (None, False)
+    labels = () if args.attach else hosts_mod.labels(sc.robots.count, per_process, external)
+    secure_set, fresh_set = _secure(opts, sc, args.attach, labels) if opts.secure is not None else (None, False)
     record = sc.recorder.enabled
     record_path = Path(args.record or f"runs/{sc.name}.mcap")
     stop = StopFlag()
@@ -418,9 +428,7 @@ def run(args) -> int:
                 live = ["--foxglove", args.foxglove] if args.foxglove else []
                 launcher.start("record", extra=["--out", str(record_path), *live])
             launcher.start("world")
-            for rid in range(1, sc.robots.count + 1):
-                if rid not in external:
-                    launcher.start("robot", rid)
+            hosts_mod.start_robots(launcher, sc.robots.count, per_process, external)
         expected = coord.expected()
         console.print(f"[bold]{sc.name}[/]: {sc.robots.count} robot(s), {sc.sim.duration:g} s, "
                       f"{sc.sim.mode}, seed {sc.sim.seed}, limiter "
@@ -430,6 +438,8 @@ def run(args) -> int:
         if launcher is not None:  # relative defaults land under the current directory: say where
             console.print(f"{'recording ' + str(record_path.resolve()) + ', ' if record else ''}"
                           f"logs {launcher.log_dir.resolve()}/", highlight=False)
+            if per_process > 1:
+                console.print(hosts_mod.describe(sc.robots.count, per_process, picked, external), highlight=False)
             if args.foxglove:
                 from platoon_sim.recorder.formats.live_view import parse_address
                 host, port = parse_address(args.foxglove)
@@ -454,6 +464,7 @@ def run(args) -> int:
         bar = _progress(console, args.quiet)
         kills = [(w.start, w.robot) for w in FaultSchedule.of(sc).of_kind("kill")]
         children = {c.name: c for c in (launcher.children if launcher else [])}
+        hosts_gone: set[str] = set()
         steps = sc.sim.steps
         coord.control("start")
         coord.started_at = time.monotonic()
@@ -484,6 +495,7 @@ def run(args) -> int:
                             console.print(f"[red]error[/] the {c.name} process exited "
                                           f"(status {c.proc.returncode}); its log ends:\n{c.tail()}")
                             stop.set()
+                    hosts_mod.say_exited(launcher.exited(), hosts_gone, console)
             coord.take_summary(time.monotonic() + 1.0)  # one that came last: past its settling
             progress.update(task, completed=min(coord.step, steps))
         coord.run_wall_s = time.monotonic() - coord.started_at
@@ -543,8 +555,8 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
     crashed = [c for c in (launcher.children if launcher else [])
                if c.proc.returncode not in (0, None) and not (c.role == "robot" and summary.robots[c.rid].failed)]
     for c in crashed:
-        if c.role == "robot":
-            summary.robots[c.rid].failed = True
+        for rid in (c.ids if c.role == "robot-host" else (c.rid,) if c.role == "robot" else ()):
+            summary.robots[rid].failed = True
     ws = coord.world_summary
     deadline_misses = ws.deadline_misses if ws is not None else None
     missing = completeness.get("missing", {}) if completeness else {}
@@ -600,10 +612,8 @@ def _status(coord, summary, crashed, interrupted, console) -> int:
         console.print("[yellow]interrupted[/]: the run was stopped before the end")
         return 130
     if summary.any_failed or crashed:
-        status = {f"robot {c.rid}": c.proc.returncode for c in crashed if c.role == "robot"}
-        names = sorted(f"{n} (exit status {status[n]})" if n in status else n
-                       for n in {f"robot {r.id}" for r in summary.robots.values() if r.failed})
-        names += [f"{c.name} (exit status {c.proc.returncode}; log {c.log_path})" for c in crashed if c.role != "robot"]
+        from platoon_sim.coordinator.hosts import failed_names
+        names = failed_names(crashed, {r.id for r in summary.robots.values() if r.failed})
         console.print(f"[red]failed components[/]: {', '.join(names) or 'see the log above'}")
         return 1
     return 0

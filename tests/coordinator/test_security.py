@@ -14,7 +14,6 @@ import re
 import stat
 import subprocess
 import threading
-import time
 
 import msgspec
 import pytest
@@ -22,17 +21,14 @@ import zenoh
 
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.runtime.bus import BusOptions
-from platoon_sim.protocol.wire.messages import Control, RobotTruth, State, Truth
+from platoon_sim.protocol.wire.messages import Control, RobotTruth, Truth
 from tests.helpers.processes import ROOT, free_port, platoon_cmd, run_platoon, wait_for
 from tests.helpers.runs import Run, read_mcap
+from tests.helpers.attackers import attacker_session, forged_state
 
 pytestmark = pytest.mark.integration
 
 STEPS = "sim.duration=3"
-
-
-def _session(endpoint: str, ns: str, folder, identity: str) -> zenoh.Session:
-    return zenoh.open(BusOptions(connect=[endpoint], namespace=ns, secure=str(folder)).zenoh_config(identity))
 
 
 def _bare(endpoint: str, mode: str) -> zenoh.Config:
@@ -41,13 +37,6 @@ def _bare(endpoint: str, mode: str) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     return conf
-
-
-def _forged_state(step: int, dt: float = 0.01) -> bytes:
-    return codec.encode(State(step=step, t=step * dt, tau_r=0.12, tau_l=-0.12, x=0.0, y=0.0, phi=0.0, v=0.0,
-                              omega=0.0, tau_r_raw=0.12, tau_l_raw=-0.12, tau_limit=0.13, saturated_r=False,
-                              saturated_l=False, encoder_r=0, encoder_l=0, x_e=0.0, y_e=0.0, phi_e=0.0,
-                              mu_estimate=0.5))
 
 
 def _truths(path, ns) -> list[bytes]:
@@ -73,7 +62,7 @@ def test_a_secure_run_cannot_be_affected_by_outsiders_or_a_robot_impostor(tmp_pa
     ns, ep = run.namespace, run.endpoint
 
     # an observer's credential may read
-    observer = _session(ep, ns, folder, "observer")
+    observer = attacker_session(ep, ns, folder, "observer")
     seen_truth = []
     observer.declare_subscriber(f"{ns}/world/truth", lambda s: seen_truth.append(1))
 
@@ -87,7 +76,7 @@ def test_a_secure_run_cannot_be_affected_by_outsiders_or_a_robot_impostor(tmp_pa
     outsider_ear.declare_subscriber(f"{ns}/**", lambda s: outsider_got.append(str(s.key_expr)))
 
     # robot 1's credential: it may read robot 1's sensors, but not publish anyone else's keys
-    impostor, impostor_ear = _session(ep, ns, folder, "robot-1"), _session(ep, ns, folder, "robot-1")
+    impostor, impostor_ear = attacker_session(ep, ns, folder, "robot-1"), attacker_session(ep, ns, folder, "robot-1")
     impostor_all = []
     impostor_ear.declare_subscriber(f"{ns}/**", lambda s: impostor_all.append(str(s.key_expr)))
     forged = {"state": 0, "control": 0}
@@ -95,7 +84,7 @@ def test_a_secure_run_cannot_be_affected_by_outsiders_or_a_robot_impostor(tmp_pa
 
     def forge_states(step: int) -> None:  # as robot 2, with full torque, for this step and the next
         for k in (step, step + 1):
-            impostor.put(f"{ns}/robot/2/state", _forged_state(k))
+            impostor.put(f"{ns}/robot/2/state", forged_state(k))
             forged["state"] += 1
 
     def on_sensors(sample: zenoh.Sample) -> None:  # answer each step first
@@ -188,7 +177,7 @@ def test_secure_init_writes_a_usable_set_and_a_run_uses_it_over_tls(tmp_path):
     run = Run(tmp_path, "paper-platoon", "sim.duration=1", "robots.count=2", name="tls",
               extra=("--secure", str(folder), "--listen", tls))
     ns = run.namespace
-    observer = _session(tls, ns, folder, "observer")  # credential and CA from the set, over TLS
+    observer = attacker_session(tls, ns, folder, "observer")  # credential and CA from the set, over TLS
     try:
         seen = wait_for(lambda: any(r.ok for r in observer.liveliness().get(f"{ns}/alive/**", timeout=0.2)), 30)
         assert seen, "the observer's credential did not get in over TLS"

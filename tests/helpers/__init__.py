@@ -4,5 +4,7 @@
 - `runs`: a whole `platoon run` as a test drives it (`Run`, `Recorded`), MCAP read back.
 - `recordings`: small recordings with known contents, and a bus listener.
 - `schemas`: a tiny JSON Schema checker.
+- `netns`: a host of the test's own in a network namespace, with a link to cut.
+- `hostile_files`: a corpus of broken and hostile recordings.
 - `wheelhouse`: wheels of the installed dependencies, for install tests without network.
 """
