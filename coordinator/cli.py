@@ -75,13 +75,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_args(p)
     p.set_defaults(func=run_mod.run)
 
-    p = sub.add_parser("sweep", help="run a scenario in-process (no zenoh) over a grid of values, fast")
+    from coordinator import study_cli
+    p = sub.add_parser("sweep", help="a study: in-process runs over a grid, seeds and random draws, on Dask")
     p.add_argument("scenario")
     _set_args(p)
-    p.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...",
-                   help="a value list to sweep (repeatable: the grid is the product)")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--json", action="store_true", help="one JSON object per run instead of a table")
+    study_cli.add_arguments(p)
     p.set_defaults(func=lambda a: __import__("coordinator.sweep", fromlist=["run"]).run(a))
 
     p = sub.add_parser("world", help="the world process (true dynamics and camera); started by `run`")
@@ -115,11 +113,11 @@ def build_parser() -> argparse.ArgumentParser:
     ros2_export.add_arguments(p)
     p.set_defaults(func=ros2_export.run)
 
-    p = sub.add_parser("report", help="the paper's table and Fig. 5-style plots from a recording")
-    p.add_argument("file", help="an MCAP recording")
+    p = sub.add_parser("report", help="the paper's table and Fig. 5-style plots from a recording, or a study's table")
+    p.add_argument("file", help="an MCAP recording, or the --out folder of `platoon sweep`")
     p.add_argument("--out", default=None, help="folder for the PNG plots (default: next to the file)")
     p.add_argument("--no-plots", action="store_true", help="tables only")
-    p.set_defaults(func=lambda a: __import__("recorder.report", fromlist=["run"]).run(a))
+    p.set_defaults(func=lambda a: __import__("coordinator.study_report", fromlist=["run"]).run(a))
 
     p = sub.add_parser("compare", help="two recordings side by side (e.g. limited against unlimited)")
     p.add_argument("a")

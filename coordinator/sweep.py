@@ -1,83 +1,83 @@
-"""`platoon sweep`: the in-process loop over a grid of scenario values, for fast studies.
+"""`platoon sweep`: a study of in-process runs over a grid of scenario values, seeds and
+random draws, on Dask (coordinator.study_engine) or in this process.
 
-No zenoh and no processes: the same cores stepped in one process, so a grid of dozens of
-runs takes seconds. Each row is the run's worst robot (largest encoder error, spacing RMS,
+No zenoh and no processes per run: the same cores stepped in one process per run, so a grid
+of dozens of runs takes seconds. Each row is the run's worst robot (largest encoder error, spacing RMS,
 sideways position at the end), the total slip time and, for more than three robots, the
 string stability numbers of `platoon report` (recorder.report.string_stability).
 """
 from __future__ import annotations
 
-import itertools
-import json
 import math
-
-from coordinator.inprocess import run_inprocess
-from coordinator.scenarios import load_scenario
-from protocol.scenario import ScenarioError
-
-
-def _grid(vary: list[str]) -> list[list[str]]:
-    axes = []
-    for item in vary:
-        key, sep, values = item.partition("=")
-        if not sep or not values:
-            raise ScenarioError(f"--vary needs KEY=V1,V2,..., got `{item}`")
-        axes.append([f"{key}={v}" for v in values.split(",")])
-    return [list(combo) for combo in itertools.product(*axes)] if axes else [[]]
 
 
 def run(args) -> int:
+    """`platoon sweep` (its flags and engine: coordinator.study_cli)."""
+    from coordinator.study_cli import run as study
+
+    return study(args)
+
+
+def sweep(scenario: str, overrides: list[str] = (), vary: list[str] = (), seeds: str | None = None,
+          repeat: int | None = None, sample: list[str] = (), samples: int | None = None,
+          seed: int | None = None, workers: int = 1, scheduler: str | None = None, out: str | None = None,
+          task=None) -> list[dict]:
+    """The study of `platoon sweep` for notebooks: its runs.csv rows, numbers as numbers.
+
+    Same arguments as the flags (`vary=["limiter.safety=0.7:0.9:3"]`, `seeds="1-8"`,
+    `sample=["surface.mu=uniform(0.4,0.6)"]`); `workers=1` runs here, more a LocalCluster,
+    `scheduler` an existing cluster. A run that fails is a row with its `error`.
+    """
+    import argparse
+
+    from coordinator import study_run
+    from coordinator.study_results import typed
+    from coordinator.study_spec import spec_from_args
+
+    args = argparse.Namespace(vary=list(vary), sample=list(sample), samples=samples, seed=seed, seeds=seeds,
+                              repeat=repeat)
+    study = study_run.Study(scenario, list(overrides), spec_from_args(args), None if out is None else _path(out),
+                            ["coordinator.sweep.sweep", scenario])
+    todo = study_run.prepare(study)
+    study_run.execute(study, todo, workers, scheduler, task=task or study_run.run_row)
+    return typed(study.table())
+
+
+def _path(out):
+    from pathlib import Path
+
+    return Path(out)
+
+
+def _num(cell: str) -> float:
+    return math.nan if cell in ("", "nan") else float(cell)
+
+
+def print_grid(study) -> None:
+    """The table of a plain grid (one run per point): the worst robot of each run."""
     from rich.console import Console
-    from rich.progress import track
     from rich.table import Table
 
-    from recorder.report import string_stability
-
-    grid = _grid(args.vary)
-    scenarios = [load_scenario(args.scenario, list(args.overrides) + combo, args.seed) for combo in grid]
-    rows = []
-    console = Console(stderr=True)
-    for combo, sc in track(list(zip(grid, scenarios)), description="sweeping", console=console,
-                           disable=args.json or not console.is_terminal):
-        res = run_inprocess(sc, trace=False).summary
-        robots = res.rows()
-        row = {
-            "set": combo,
-            "max_encoder_error": max(r["encoder_minus_truth"] for r in robots),
-            "max_spacing_rms": max((r["spacing_rms"] for r in robots if not math.isnan(r["spacing_rms"])),
-                                   default=math.nan),
-            "total_slip_time": sum(r["slip_time"] for r in robots),
-            "failed": [r["id"] for r in robots if r["failed"]],
-            "max_drift": max(abs(r["truth_y"]) for r in robots),
-        }
-        ss = string_stability(res)
-        if ss is not None:
-            worst, at = ss.worst_amplification
-            row.update(string_ids=ss.ids, string_max=ss.max_error, string_rms=ss.rms_error,
-                       worst_amplification=worst, worst_amplification_robot=at,
-                       mean_amplification=ss.mean_amplification)
-        rows.append(row)
-    if args.json:
-        for row in rows:
-            print(json.dumps(row))
-        return 0
-    table = Table(title=f"sweep of {args.scenario} ({len(rows)} runs, in-process)")
-    strings = any("string_rms" in row for row in rows)
+    rows = [(r.run.overrides, study.rows[r.run.index]) for r in study.runs]
+    table = Table(title=f"sweep of {study.scenario} ({len(rows)} runs, {study.engine})")
+    strings = any(row.get("string_rms_last") for _, row in rows)
     for col in ("values", "max |encoder - truth| [m]", "max spacing RMS [m]", "slip time, all robots [s]",
                 "max |y| at the end [m]", "failed robots") + (
                     ("spacing RMS first / last follower [mm]", "amplification: worst (robot) / mean") if strings else ()):
         table.add_column(col)
-    for row in rows:
-        cells = [" ".join(row["set"]) or "(as is)", f"{row['max_encoder_error']:.4f}",
-                 f"{row['max_spacing_rms']:.4f}", f"{row['total_slip_time']:.2f}", f"{row['max_drift']:.4f}",
-                 ", ".join(map(str, row["failed"])) or "none"]
+    for combo, row in rows:
+        if row["error"]:
+            table.add_row(" ".join(combo) or "(as is)", f"error: {row['error']}", *[""] * (5 + 2 * strings))
+            continue
+        cells = [" ".join(combo) or "(as is)", f"{_num(row['max_encoder_error']):.4f}",
+                 f"{_num(row['max_spacing_rms']):.4f}", f"{_num(row['total_slip_time']):.2f}",
+                 f"{_num(row['max_drift']):.4f}", ", ".join(row["failed_ids"].split()) or "none"]
         if strings:
-            if "string_rms" in row:
-                cells += [f"{1000 * row['string_rms'][0]:.2f} / {1000 * row['string_rms'][-1]:.2f}",
-                          f"x{row['worst_amplification']:.2f} ({row['worst_amplification_robot']}) / "
-                          f"x{row['mean_amplification']:.3f}"]
+            if row.get("string_rms_last"):
+                cells += [f"{1000 * _num(row['string_rms_first']):.2f} / {1000 * _num(row['string_rms_last']):.2f}",
+                          f"x{_num(row['worst_amplification']):.2f} ({row['worst_amplification_robot']}) / "
+                          f"x{_num(row['mean_amplification']):.3f}"]
             else:
                 cells += ["-", "-"]
         table.add_row(*cells)
     Console(width=None if Console().is_terminal else 170).print(table)
-    return 0

@@ -1,0 +1,91 @@
+"""The command line of `platoon sweep`: its flags, and the shell around coordinator.study_run
+(progress on the terminal, the table at the end, exit 1 when runs failed)."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+from protocol.argtypes import bounded
+from protocol.argtypes import folder
+
+WORKERS = bounded(int, 1, 100000, "a number of workers")
+COUNT = bounded(int, 1, 1_000_000, "a count")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...|KEY=START:STOP:COUNT",
+                   help="values of a key to sweep (repeatable: the grid is the product); "
+                        "START:STOP:COUNT gives COUNT evenly spaced values")
+    p.add_argument("--seed", type=int, default=None,
+                   help="sim.seed of every run (without --seeds/--repeat) and the seed of the --sample draws")
+    p.add_argument("--seeds", default=None, metavar="A-B", help="run every grid point once per seed A..B")
+    p.add_argument("--repeat", type=COUNT, default=None, metavar="N",
+                   help="run every grid point with N seeds (from --seed, else 1)")
+    p.add_argument("--sample", action="append", default=[], metavar="KEY=DIST",
+                   help="an uncertain value drawn per run: uniform(a,b), normal(m,s) or choice(v1,v2,...)")
+    p.add_argument("--samples", type=COUNT, default=None, metavar="N", help="how many --sample draws")
+    p.add_argument("--workers", type=WORKERS, default=None, metavar="N",
+                   help="Dask LocalCluster of N single-threaded worker processes (default: one per core; "
+                        "1: in this process, no Dask)")
+    p.add_argument("--scheduler", default=os.environ.get("DASK_SCHEDULER_ADDRESS") or None, metavar="ADDRESS",
+                   help="run on an existing Dask cluster, e.g. tcp://10.0.0.5:8786 (default: "
+                        "$DASK_SCHEDULER_ADDRESS)")
+    p.add_argument("--out", type=folder, default=None, metavar="DIR",
+                   help="write runs.csv, points.csv, study.json and plots; rerunning resumes")
+    p.add_argument("--no-plots", action="store_true", help="with --out: the tables only")
+    p.add_argument("--json", action="store_true", help="one JSON object per run instead of a table")
+
+
+def _sigterm(signum, frame):  # the same clean stop as Ctrl-C: finished runs stay in --out
+    raise KeyboardInterrupt
+
+
+def run(args, task=None) -> int:
+    """`platoon sweep`; `task` replaces the run function (tests inject a failing one)."""
+    from coordinator import study_run
+    from coordinator.study_engine import default_workers
+    from coordinator.study_progress import study_progress
+    from coordinator.study_spec import spec_from_args
+
+    study = study_run.Study(args.scenario, list(args.overrides), spec_from_args(args),
+                           Path(args.out) if args.out else None, study_run.command_line())
+    todo = study_run.prepare(study)
+    if study.reused and not args.json:
+        print(f"platoon sweep: {study.reused} of {len(study.runs)} runs already in {args.out}; running "
+              f"{len(todo)}", file=sys.stderr)
+    signal.signal(signal.SIGTERM, _sigterm)
+    workers = args.workers or default_workers()
+    with study_progress(len(todo), enabled=not args.json) as progress:
+        study_run.execute(study, todo, workers, args.scheduler, task=task or study_run.run_row, progress=progress)
+    _show(study, args)
+    failed = study.failures()
+    if failed:
+        print(f"platoon sweep: {len(failed)} of {len(study.runs)} runs failed (first: run {failed[0]['index']}: "
+              f"{failed[0]['error']})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _show(study, args) -> None:
+    from coordinator.study_report import print_study, write_plots
+    from coordinator.study_results import typed
+
+    if study.out is not None and not args.no_plots:
+        write_plots(study.out)
+    if args.json:
+        for r in study.runs:
+            print(json.dumps({"set": r.run.overrides, **typed([study.rows[r.run.index]])[0]}))
+        return
+    if not study.spec.seeds and not study.spec.draws:
+        from coordinator.sweep import print_grid
+
+        print_grid(study)
+    else:
+        print_study(study.out, study) if study.out else print_study(None, study)
+    if study.out is not None:
+        print(f"results: {study.out}/runs.csv, points.csv, study.json" +
+              ("" if args.no_plots else ", plots"), file=sys.stderr)

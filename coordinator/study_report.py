@@ -1,0 +1,88 @@
+"""A study's table, from a sweep just run or from its folder (`platoon report DIR`): one row
+per grid point, the mean and 95 % confidence interval of the main metrics over its runs."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+from coordinator.errors import UserError
+
+#: (column of points.csv, header, scale, format) shown in the table
+SHOWN = (("max_encoder_error", "max |encoder - truth| [mm]", 1000, ".2f"),
+         ("max_spacing_rms", "max spacing RMS [mm]", 1000, ".3f"),
+         ("total_slip_time", "slip time [s]", 1, ".2f"),
+         ("slid", "runs that slid", 100, ".0f"),
+         ("max_drift", "max |y| [mm]", 1000, ".2f"),
+         ("string_rms_last", "last follower RMS [mm]", 1000, ".3f"),
+         ("worst_amplification", "worst amplification", 1, ".2f"))
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def _cell(point: dict, metric: str, scale: float, fmt: str) -> str:
+    mean, lo, hi = (point.get(f"{metric}_{s}", "") for s in ("mean", "ci95_low", "ci95_high"))
+    if mean in ("", "nan"):
+        return "-"
+    text = f"{float(mean) * scale:{fmt}}"
+    if hi not in ("", "nan"):
+        text += f" ± {(float(hi) - float(lo)) / 2 * scale:{fmt}}"
+    return text + (" %" if metric == "slid" else "")
+
+
+def study_table(points: list[dict[str, str]], varied: list[str], title: str):
+    from rich.table import Table
+
+    shown = [s for s in SHOWN if any(p.get(f"{s[0]}_mean", "") not in ("", "nan") for p in points)]
+    table = Table(title=title, caption="mean ± half the 95 % confidence interval over each point's runs")
+    for col in (*varied, "runs (failed)", *(s[1] for s in shown)):
+        table.add_column(col)
+    for p in points:
+        failed = f" ({p['failed']})" if p["failed"] != "0" else ""
+        table.add_row(*(p[k] for k in varied), p["runs"] + failed, *(_cell(p, s[0], s[2], s[3]) for s in shown))
+    return table
+
+
+def print_study(out: Path | None, study=None) -> None:
+    """The table of `study` (just run) or of the study in folder `out`."""
+    from rich.console import Console
+
+    from coordinator import study_results as res
+
+    if study is not None:
+        varied, name = study.spec.varied, study.scenario
+        points = res.points(study.table(), varied)
+        runs = len(study.runs)
+    else:
+        meta = json.loads((out / "study.json").read_text(encoding="utf-8"))
+        varied, name = list(meta["vary"]), meta["scenario"]
+        points = _read_csv(out / "points.csv")
+        runs = meta["runs"]
+        if meta.get("status") != "complete":
+            print(f"note: the study in {out} is {meta.get('status')} ({meta['done']} of {runs} runs)")
+    title = f"study of {name}: {runs} runs, {len(points)} points"
+    Console(width=None if Console().is_terminal else 170).print(study_table(points, varied, title))
+
+
+def write_plots(out: Path) -> list[Path]:
+    from coordinator.study_plots import plot_study
+
+    meta = json.loads((out / "study.json").read_text(encoding="utf-8"))
+    return plot_study(out, list(meta["vary"]), list(meta["sample"]), _read_csv(out / "points.csv"),
+                      _read_csv(out / "runs.csv"))
+
+
+def run(args) -> int:
+    """`platoon report`: a study's folder gets its table; a recording the paper's report."""
+    path = Path(args.file)
+    if path.is_dir():
+        if not (path / "study.json").exists() or not (path / "points.csv").exists():
+            raise UserError(f"`{path}` is a folder without study.json and points.csv (not a `platoon sweep --out`)")
+        print_study(path)
+        return 0
+    from recorder.report import run as report_recording
+
+    return report_recording(args)

@@ -1,0 +1,130 @@
+"""A study's tables: runs.csv (one row per run) and points.csv (one row per grid point), as
+text, so the same runs give the same bytes whichever engine ran them and in whatever order
+they finished. Numbers are written with `repr` (they read back to the same double), and the
+statistics are computed from the written cells. Files are replaced atomically.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+from pathlib import Path
+
+from coordinator.errors import UserError
+
+#: per-run numbers aggregated over a point's seeds and draws (`slid`: 1 when any robot slipped)
+METRICS = ("max_encoder_error", "max_spacing_rms", "total_slip_time", "slid", "max_drift", "failed_robots",
+           "string_rms_first", "string_rms_last", "worst_amplification", "mean_amplification")
+EXTRA = ("worst_amplification_robot", "failed_ids")
+T95 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
+       2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
+       2.045, 2.042)  # Student's t, two-sided 95 %, 1 to 30 degrees of freedom
+
+
+def run_columns(varied: list[str], sampled: list[str]) -> list[str]:
+    return ["index", "point", *varied, *sampled, "seed", "key", "error", *METRICS, *EXTRA]
+
+
+def point_columns(varied: list[str]) -> list[str]:
+    stats = [f"{m}_{s}" for m in METRICS for s in ("mean", "std", "ci95_low", "ci95_high")]
+    return ["point", *varied, "runs", "failed", *stats]
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return str(int(v))
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else repr(v)
+    return str(v)
+
+
+def metric_cells(row: dict) -> dict[str, str]:
+    """A task's row (coordinator.study_task) as the metric cells of runs.csv."""
+    if row.get("error"):
+        return {"error": row["error"]}
+    rms = row.get("string_rms") or []
+    out = {"error": "", "max_encoder_error": row["max_encoder_error"], "max_spacing_rms": row["max_spacing_rms"],
+           "total_slip_time": row["total_slip_time"], "slid": int(row["total_slip_time"] > 0),
+           "max_drift": row["max_drift"], "failed_robots": len(row["failed"]),
+           "string_rms_first": rms[0] if rms else None, "string_rms_last": rms[-1] if rms else None,
+           "worst_amplification": row.get("worst_amplification"),
+           "mean_amplification": row.get("mean_amplification"),
+           "worst_amplification_robot": row.get("worst_amplification_robot"),
+           "failed_ids": " ".join(map(str, row["failed"]))}
+    return {k: _cell(v) for k, v in out.items()}
+
+
+def to_csv(columns: list[str], rows: list[dict[str, str]]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, columns, lineterminator="\n", restval="")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Replace `path` in one step: a reader (or a resumed sweep) sees the old file or the new."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def read_runs(path: Path, columns: list[str]) -> dict[str, dict[str, str]]:
+    """The finished runs (no error) of an earlier sweep into the same folder, by key."""
+    if not path.exists():
+        return {}
+    with path.open(newline="", encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames != columns:
+            raise UserError(f"{path} holds another study (columns {', '.join(reader.fieldnames or [])}); "
+                            "give another --out")
+        return {r["key"]: r for r in reader if r.get("key") and not r.get("error")}
+
+
+def _stats(values: list[float]) -> tuple[float, float, float, float]:
+    n = len(values)
+    mean = sum(values) / n
+    if n < 2:
+        return mean, math.nan, math.nan, math.nan
+    std = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+    df = n - 1
+    t = T95[df - 1] if df <= len(T95) else 1.96 + 2.372 / df
+    half = t * std / math.sqrt(n)
+    return mean, std, mean - half, mean + half
+
+
+def points(rows: list[dict[str, str]], varied: list[str]) -> list[dict[str, str]]:
+    """Mean, standard deviation and 95 % confidence interval (Student's t) of every metric over
+    each point's runs without an error."""
+    by_point: dict[int, list[dict[str, str]]] = {}
+    for r in rows:
+        by_point.setdefault(int(r["point"]), []).append(r)
+    out = []
+    for p in sorted(by_point):
+        group = by_point[p]
+        ok = [r for r in group if not r["error"]]
+        cells = {"point": str(p), **{k: group[0][k] for k in varied}, "runs": str(len(ok)),
+                 "failed": str(len(group) - len(ok))}
+        for m in METRICS:
+            values = [float(r[m]) for r in ok if r[m] not in ("", "nan")]
+            stats = _stats(values) if values else (None,) * 4
+            for name, v in zip(("mean", "std", "ci95_low", "ci95_high"), stats):
+                cells[f"{m}_{name}"] = _cell(v)
+        out.append(cells)
+    return out
+
+
+def typed(rows: list[dict[str, str]]) -> list[dict]:
+    """Rows with numbers as numbers (for notebooks): what parses as a float is one."""
+    def conv(text: str):
+        if text == "":
+            return None
+        try:
+            return int(text) if text.lstrip("-").isdigit() else float(text)
+        except ValueError:
+            return text
+
+    return [{k: (v if k in ("key", "error") else conv(v)) for k, v in r.items()} for r in rows]
