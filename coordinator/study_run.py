@@ -128,6 +128,8 @@ def write(study: Study, status: str) -> None:
 def execute(study: Study, todo: list[Resolved], workers: int, scheduler: str | None, task=run_row,
             progress=None) -> None:
     """Run `todo`; `progress(event, n)` hears "start" (threads), "done" and "failed"."""
+    from coordinator import study_engine as eng
+
     by_index = {r.run.index: r for r in todo}
     last = [0.0]
 
@@ -140,35 +142,30 @@ def execute(study: Study, todo: list[Resolved], workers: int, scheduler: str | N
             last[0] = time.monotonic()
 
     items = [(r.run.index, r.payload) for r in todo]
+    if not scheduler and (workers <= 1 or len(items) <= 1):
+        study.engine = "in-process"
+        _runs(study, progress, 1, lambda: eng.run_local(items, task, on_result))
+        return
+    with eng.dask_client(min(workers, len(items)), scheduler) as client:  # a cluster's faults stop here, before any file
+        threads = eng.check_workers(client)
+        study.engine = f"dask {'scheduler ' + scheduler if scheduler else 'LocalCluster'}, {threads} threads"
+        link = eng.dashboard_link(client)
+        if link and progress:
+            progress(f"dashboard {link}", 0)
+        _runs(study, progress, threads, lambda: eng.run_dask(client, items, task, on_result))
+
+
+def _runs(study: Study, progress, threads: int, go) -> None:
+    """`go()` with the files kept up to date: what finished stays in DIR whatever stops it."""
     write(study, "running")
+    if progress:
+        progress("start", threads)
     try:
-        _dispatch(study, items, workers, scheduler, task, on_result, progress)
-    except BaseException:  # Ctrl-C, SIGTERM, a lost cluster: what finished stays in DIR
+        go()
+    except BaseException:  # Ctrl-C, SIGTERM, a lost cluster
         write(study, "interrupted")
         raise
     write(study, "complete")
-
-
-def _dispatch(study: Study, items, workers: int, scheduler: str | None, task, on_result, progress) -> None:
-    from coordinator import study_engine as eng
-
-    if not items:
-        return
-    if not scheduler and (workers <= 1 or len(items) <= 1):
-        study.engine = "in-process"
-        if progress:
-            progress("start", 1)
-        eng.run_local(items, task, on_result)
-    else:
-        with eng.dask_client(min(workers, len(items)), scheduler) as client:
-            threads = eng.check_workers(client)
-            study.engine = f"dask {'scheduler ' + scheduler if scheduler else 'LocalCluster'}, {threads} threads"
-            if progress:
-                progress("start", threads)
-                link = eng.dashboard_link(client)
-                if link:
-                    progress(f"dashboard {link}", 0)
-            eng.run_dask(client, items, task, on_result)
 
 
 def command_line() -> list[str]:

@@ -21,12 +21,13 @@ def run(args) -> int:
 def sweep(scenario: str, overrides: list[str] = (), vary: list[str] = (), seeds: str | None = None,
           repeat: int | None = None, sample: list[str] = (), samples: int | None = None,
           seed: int | None = None, workers: int = 1, scheduler: str | None = None, out: str | None = None,
-          task=None) -> list[dict]:
+          plots: bool = True, task=None) -> list[dict]:
     """The study of `platoon sweep` for notebooks: its runs.csv rows, numbers as numbers.
 
     Same arguments as the flags (`vary=["limiter.safety=0.7:0.9:3"]`, `seeds="1-8"`,
     `sample=["surface.mu=uniform(0.4,0.6)"]`); `workers=1` runs here, more a LocalCluster,
-    `scheduler` an existing cluster. A run that fails is a row with its `error`.
+    `scheduler` an existing cluster. A run that fails is a row with its `error`. With `out`, the
+    files of `--out` (and the plots unless `plots=False`); rerunning resumes.
     """
     import argparse
 
@@ -40,6 +41,10 @@ def sweep(scenario: str, overrides: list[str] = (), vary: list[str] = (), seeds:
                             ["coordinator.sweep.sweep", scenario])
     todo = study_run.prepare(study)
     study_run.execute(study, todo, workers, scheduler, task=task or study_run.run_row)
+    if study.out is not None and plots:
+        from coordinator.study_report import write_plots
+
+        write_plots(study.out)
     return typed(study.table())
 
 

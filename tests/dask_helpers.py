@@ -1,0 +1,57 @@
+"""A real Dask cluster for the study tests: `dask scheduler` and `dask worker` processes on
+loopback, on free ports, started and killed by the test (workers without a nanny, so that
+killing one is a lost worker, not a restart)."""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.conftest import free_port, wait_for
+
+DASK = str(Path(sys.executable).with_name("dask"))
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+class DaskCluster:
+    def __init__(self, tmp: Path, env: dict | None = None):
+        self.tmp = tmp
+        self.env = dict(os.environ, **(env or {}))
+        self.port = free_port()
+        self.address = f"tcp://127.0.0.1:{self.port}"
+        self.workers: list[subprocess.Popen] = []
+        self.scheduler = self._start([DASK, "scheduler", "--host", "127.0.0.1", "--port", str(self.port),
+                                      "--no-dashboard"], "scheduler")
+        assert wait_for(lambda: _listening(self.port), 30), "dask scheduler did not listen"
+
+    def _start(self, argv: list[str], name: str, env: dict | None = None) -> subprocess.Popen:
+        log = (self.tmp / f"{name}.log").open("w")
+        return subprocess.Popen(argv, cwd=self.tmp, env=dict(self.env, **(env or {})), stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+
+    def add_worker(self, env: dict | None = None) -> subprocess.Popen:
+        """One single-threaded worker process; `env` for it alone (e.g. a PYTHONPATH)."""
+        name = f"worker{len(self.workers)}"
+        proc = self._start([DASK, "worker", self.address, "--nthreads", "1", "--no-nanny", "--host", "127.0.0.1",
+                            "--no-dashboard", "--name", name], name, env)
+        self.workers.append(proc)
+        return proc
+
+    def wait_workers(self, n: int) -> None:
+        from distributed import Client
+
+        with Client(self.address, timeout=10) as client:
+            client.wait_for_workers(n, timeout=60)
+
+    def close(self) -> None:
+        for proc in [*self.workers, self.scheduler]:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
