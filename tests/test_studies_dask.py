@@ -1,0 +1,135 @@
+"""`platoon sweep` on Dask: a real LocalCluster and a real `dask scheduler` with `dask worker`
+processes on loopback. The same study gives the same runs.csv, byte for byte, in-process, on
+a LocalCluster and on the external cluster; a worker killed mid-sweep loses no run and
+repeats none; a failing run on the workers is a row; a worker with another platoon-sim is
+refused before any run."""
+from __future__ import annotations
+
+import csv
+import signal
+import subprocess
+import sys
+
+import cloudpickle
+import pytest
+
+from coordinator.study_engine import version_problem
+from coordinator.sweep import sweep
+from tests.conftest import platoon_cmd, run_platoon, wait_for
+from tests.dask_helpers import DaskCluster
+
+SETS = ["sim.duration=2"]
+VARY = ["limiter.safety=0.8,0.9"]
+SAMPLE = ["surface.variation=uniform(0,0.1)"]
+STUDY = ["low-friction", "--set", SETS[0], "--vary", VARY[0], "--seeds", "1-2", "--sample", SAMPLE[0],
+         "--samples", "2", "--seed", "3"]
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The study in this process (no Dask): the bytes every engine must give."""
+    out = tmp_path_factory.mktemp("in-process")
+    sweep("low-friction", SETS, vary=VARY, seeds="1-2", sample=SAMPLE, samples=2, seed=3, out=str(out), plots=False)
+    return (out / "runs.csv").read_bytes()
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    c = DaskCluster(tmp_path_factory.mktemp("dask"))
+    try:
+        c.add_worker()
+        c.add_worker()
+        c.wait_workers(2)
+        yield c
+    finally:
+        c.close()
+
+
+def test_runs_csv_is_the_same_in_process_on_a_local_cluster_and_on_dask_workers(reference, cluster, tmp_path):
+    assert len(reference.splitlines()) == 1 + 2 * 2 * 2
+    local = run_platoon("sweep", *STUDY, "--workers", "2", "--out", str(tmp_path / "local"), "--no-plots",
+                        timeout=120)
+    assert local.returncode == 0, local.stderr
+    external = run_platoon("sweep", *STUDY, "--scheduler", cluster.address, "--out", str(tmp_path / "ext"),
+                           "--no-plots", timeout=120)
+    assert external.returncode == 0, external.stderr
+    assert (tmp_path / "local" / "runs.csv").read_bytes() == reference
+    assert (tmp_path / "ext" / "runs.csv").read_bytes() == reference
+    assert "LocalCluster, 2 threads" in (tmp_path / "local" / "study.json").read_text()
+    assert cluster.address in (tmp_path / "ext" / "study.json").read_text()
+
+
+def test_a_worker_killed_mid_sweep_loses_and_repeats_no_run(cluster, tmp_path):
+    victim = cluster.add_worker()
+    cluster.wait_workers(3)
+    study = ["low-friction", "--set", "sim.duration=4", "--vary", "limiter.safety=0.7:0.95:6", "--repeat", "2"]
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(platoon_cmd("sweep", *study, "--scheduler", cluster.address, "--out", str(out),
+                                        "--no-plots"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    assert wait_for(lambda: (out / "runs.csv").exists() and len(_rows(out / "runs.csv")) >= 1, 60)
+    victim.send_signal(signal.SIGKILL)
+    assert len(_rows(out / "runs.csv")) < 12  # the kill landed mid-sweep
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert victim.wait(timeout=10) == -signal.SIGKILL
+    rows = _rows(out / "runs.csv")
+    assert [r["index"] for r in rows] == [str(i) for i in range(12)]
+    assert not any(r["error"] for r in rows)
+    ref = tmp_path / "ref"
+    sweep("low-friction", ["sim.duration=4"], vary=["limiter.safety=0.7:0.95:6"], repeat=2, out=str(ref), plots=False)
+    assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes()
+
+
+def _failing_task(payload: bytes) -> dict:
+    """The real run, but the runs of limiter.safety = 0.8 get a scenario that cannot run."""
+    from coordinator.study_task import run_row
+
+    if b'"safety":0.8' in payload:
+        payload = payload.replace(b'"count":3', b'"count":0')
+    return run_row(payload)
+
+
+def test_a_failing_run_on_dask_workers_is_a_row(cluster):
+    # the workers cannot import this test: a lambda goes by value (Dask's cloudpickle), and so
+    # does what it calls from this module
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    try:
+        rows = sweep("low-friction", SETS, vary=VARY, seeds="1-2", scheduler=cluster.address,
+                     task=lambda payload: _failing_task(payload))
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert [r["index"] for r in rows] == [0, 1, 2, 3]
+    assert [bool(r["error"]) for r in rows] == [True, True, False, False]
+    assert "count" in rows[0]["error"] and rows[2]["max_encoder_error"] > 0
+
+
+def test_a_worker_with_another_platoon_sim_is_refused_before_any_run(tmp_path):
+    fake = tmp_path / "site"
+    meta = fake / "platoon_sim-9.9.dist-info"
+    meta.mkdir(parents=True)
+    (meta / "METADATA").write_text("Metadata-Version: 2.1\nName: platoon-sim\nVersion: 9.9\n")
+    c = DaskCluster(tmp_path)
+    try:
+        c.add_worker(env={"PYTHONPATH": str(fake)})
+        c.wait_workers(1)
+        proc = run_platoon("sweep", *STUDY, "--scheduler", c.address, "--out", str(tmp_path / "o"), timeout=60)
+    finally:
+        c.close()
+    err = proc.stderr.strip()
+    assert proc.returncode == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert "Dask worker tcp://127.0.0.1:" in err and "platoon-sim 9.9" in err, err
+    assert not (tmp_path / "o" / "runs.csv").exists()
+
+
+def test_a_worker_without_platoon_sim_is_named():
+    import importlib.metadata
+
+    line = version_problem({"tcp://10.0.0.7:4000": importlib.metadata.PackageNotFoundError("platoon-sim")}, "0.1.0")
+    assert line.startswith("Dask worker tcp://10.0.0.7:4000 has no platoon-sim")
+    assert version_problem({"a": "0.1.0", "b": "0.1.0"}, "0.1.0") is None
