@@ -37,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=folder, default=None, metavar="DIR",
                    help="write runs.csv, points.csv, study.json and plots; rerunning resumes")
     p.add_argument("--no-plots", action="store_true", help="with --out: the tables only")
+    p.add_argument("--processes", action="store_true",
+                   help="each run a real `platoon run` (processes over zenoh on the worker's loopback, recorded "
+                        "to DIR/runs/ or the worker's temporary folder): for sim.mode=\"realtime\", comm faults")
     p.add_argument("--json", action="store_true", help="one JSON object per run instead of a table")
 
 
@@ -52,7 +55,11 @@ def run(args, task=None) -> int:
     from coordinator.study_spec import spec_from_args
 
     study = study_run.Study(args.scenario, list(args.overrides), spec_from_args(args),
-                           Path(args.out) if args.out else None, study_run.command_line())
+                           Path(args.out) if args.out else None, study_run.command_line(), processes=args.processes)
+    if task is None and args.processes:
+        from coordinator.study_process import task_for
+
+        task = task_for(study.out)
     todo = study_run.prepare(study)
     if study.reused and not args.json:
         print(f"platoon sweep: {study.reused} of {len(study.runs)} runs already in {args.out}; running "

@@ -22,8 +22,10 @@ T95 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.
        2.045, 2.042)  # Student's t, two-sided 95 %, 1 to 30 degrees of freedom
 
 
-def run_columns(varied: list[str], sampled: list[str]) -> list[str]:
-    return ["index", "point", *varied, *sampled, "seed", "key", "error", *METRICS, *EXTRA]
+def run_columns(varied: list[str], sampled: list[str], processes: bool = False) -> list[str]:
+    """runs.csv's header; `processes` adds where each `platoon run`'s recording is (HOST:PATH)."""
+    return ["index", "point", *varied, *sampled, "seed", "key", "error", *METRICS, *EXTRA,
+            *(["recording"] if processes else [])]
 
 
 def point_columns(varied: list[str]) -> list[str]:
@@ -53,8 +55,8 @@ def metric_cells(row: dict) -> dict[str, str]:
            "worst_amplification": row.get("worst_amplification"),
            "mean_amplification": row.get("mean_amplification"),
            "worst_amplification_robot": row.get("worst_amplification_robot"),
-           "failed_ids": " ".join(map(str, row["failed"]))}
-    return {k: _cell(v) for k, v in out.items()}
+           "failed_ids": " ".join(map(str, row["failed"])), "recording": row.get("recording")}
+    return {k: _cell(v) for k, v in out.items() if v is not None or k != "recording"}
 
 
 def to_csv(columns: list[str], rows: list[dict[str, str]]) -> str:

@@ -40,11 +40,12 @@ class Study:
     rows: dict[int, dict] = field(default_factory=dict)  # index -> runs.csv cells
     reused: int = 0
     engine: str = "in-process"
+    processes: bool = False  # each run a real `platoon run` (coordinator.study_process)
     started: float = field(default_factory=time.time)
 
     @property
     def columns(self) -> list[str]:
-        return res.run_columns(self.spec.varied, self.spec.sampled)
+        return res.run_columns(self.spec.varied, self.spec.sampled, self.processes)
 
     def table(self) -> list[dict[str, str]]:
         return [self.rows[i] for i in sorted(self.rows)]
@@ -109,7 +110,8 @@ def study_json(study: Study, status: str) -> dict:
         "runs": len(study.runs), "done": len(study.rows), "reused_from_earlier_sweep": study.reused,
         "failed": len(study.failures()),
         "failures": [{"index": int(r["index"]), "key": r["key"], "error": r["error"]} for r in study.failures()],
-        "engine": study.engine, "status": status, "wall_time_s": round(time.time() - study.started, 3),
+        "engine": study.engine, "runs_as": "platoon run processes" if study.processes else "in-process loop",
+        "status": status, "wall_time_s": round(time.time() - study.started, 3),
         "versions": versions(), "host": platform.node(), "pid": os.getpid(),
     }
 

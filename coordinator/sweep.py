@@ -21,12 +21,13 @@ def run(args) -> int:
 def sweep(scenario: str, overrides: list[str] = (), vary: list[str] = (), seeds: str | None = None,
           repeat: int | None = None, sample: list[str] = (), samples: int | None = None,
           seed: int | None = None, workers: int = 1, scheduler: str | None = None, out: str | None = None,
-          plots: bool = True, task=None) -> list[dict]:
+          plots: bool = True, processes: bool = False, task=None) -> list[dict]:
     """The study of `platoon sweep` for notebooks: its runs.csv rows, numbers as numbers.
 
     Same arguments as the flags (`vary=["limiter.safety=0.7:0.9:3"]`, `seeds="1-8"`,
     `sample=["surface.mu=uniform(0.4,0.6)"]`); `workers=1` runs here, more a LocalCluster,
-    `scheduler` an existing cluster. A run that fails is a row with its `error`. With `out`, the
+    `scheduler` an existing cluster; `processes=True` makes each run a real `platoon run`
+    (`--processes`). A run that fails is a row with its `error`. With `out`, the
     files of `--out` (and the plots unless `plots=False`); rerunning resumes.
     """
     import argparse
@@ -38,7 +39,11 @@ def sweep(scenario: str, overrides: list[str] = (), vary: list[str] = (), seeds:
     args = argparse.Namespace(vary=list(vary), sample=list(sample), samples=samples, seed=seed, seeds=seeds,
                               repeat=repeat)
     study = study_run.Study(scenario, list(overrides), spec_from_args(args), None if out is None else _path(out),
-                            ["coordinator.sweep.sweep", scenario])
+                            ["coordinator.sweep.sweep", scenario], processes=processes)
+    if task is None and processes:
+        from coordinator.study_process import task_for
+
+        task = task_for(study.out)
     todo = study_run.prepare(study)
     study_run.execute(study, todo, workers, scheduler, task=task or study_run.run_row)
     if study.out is not None and plots:
@@ -64,7 +69,8 @@ def print_grid(study) -> None:
     from rich.table import Table
 
     rows = [(r.run.overrides, study.rows[r.run.index]) for r in study.runs]
-    table = Table(title=f"sweep of {study.scenario} ({len(rows)} runs, {study.engine})")
+    each = ", each a `platoon run`" if study.processes else ""
+    table = Table(title=f"sweep of {study.scenario} ({len(rows)} runs, {study.engine}{each})")
     strings = any(row.get("string_rms_last") for _, row in rows)
     for col in ("values", "max |encoder - truth| [m]", "max spacing RMS [m]", "slip time, all robots [s]",
                 "max |y| at the end [m]", "failed robots") + (

@@ -134,6 +134,22 @@ def test_a_plain_grid_prints_the_sweep_table():
     assert "limiter.safety=0.8" in proc.stdout and "limiter.safety=0.9" in proc.stdout
 
 
+def test_processes_runs_real_platoon_runs_with_the_same_numbers(tmp_path):
+    grid = ["paper-single", "--set", "sim.duration=1", "--vary", "limiter.safety=0.8,0.9", "--workers", "1",
+            "--no-plots"]
+    proc = run_platoon("sweep", *grid, "--processes", "--out", str(tmp_path / "p"), timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "each a `platoon run`" in proc.stdout
+    here = run_platoon("sweep", *grid, "--out", str(tmp_path / "i"), timeout=60)
+    assert here.returncode == 0, here.stderr
+    real, inproc = _rows(tmp_path / "p" / "runs.csv"), _rows(tmp_path / "i" / "runs.csv")
+    for r in real:
+        host, _, path = r.pop("recording").partition(":")
+        assert path == str(tmp_path / "p" / "runs" / f"{r['key']}.mcap") and (tmp_path / "p" / "runs").is_dir()
+        assert host and tmp_path.joinpath(path).stat().st_size > 0
+    assert real == inproc  # the distributed run and the in-process loop agree on every number
+
+
 BAD = [
     (["--sample", "surface.mu_s=gamma(1,2)", "--samples", "3"], "unknown distribution `gamma`"),
     (["--sample", "surface.mu_s=uniform(0.3,0.2)", "--samples", "3"], "uniform(a,b) needs a <= b"),

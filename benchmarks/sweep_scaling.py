@@ -1,0 +1,89 @@
+"""How `platoon sweep` scales on Dask, in one sitting: a 64-run in-process study of
+`paper-platoon` (limiter.safety 0.7..0.95 in 8 steps x seeds 1-8) with `--workers 1` and
+with the default LocalCluster (one single-threaded worker process per core), Dask's
+overhead per task (1000 no-op tasks on the same kind of cluster), and a 1000-run Monte
+Carlo (surface.mu_s drawn uniformly in 0.24 +- 20 %) on the default cluster.
+
+Prints one JSON object per measurement and a summary line with the ratios. On a machine
+shared with other work only the ratios of one sitting mean anything; `load_1min` says how
+busy the machine was.
+
+  python benchmarks/sweep_scaling.py [--duration 5] [--mc-duration 2] [--mc-runs 1000]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from coordinator.study_engine import default_workers  # noqa: E402
+from coordinator.sweep import sweep  # noqa: E402
+
+GRID = ["limiter.safety=0.7:0.95:8"]
+
+
+def _noop(payload: bytes) -> dict:
+    return {"error": ""}
+
+
+def timed(**kw) -> tuple[float, list[dict]]:
+    t0 = time.perf_counter()
+    rows = sweep("paper-platoon", **kw)
+    return time.perf_counter() - t0, rows
+
+
+def overhead_per_task(workers: int, tasks: int = 1000) -> dict:
+    """Wall time of `tasks` no-op tasks on a LocalCluster, per task and per task per worker."""
+    from distributed import Client, LocalCluster
+
+    t0 = time.perf_counter()
+    with LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address="127.0.0.1:0",
+                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+        started = time.perf_counter() - t0
+        client.gather(client.map(_noop, [b"warm"] * workers * 4, pure=False))
+        t1 = time.perf_counter()
+        client.gather(client.map(_noop, [str(i).encode() for i in range(tasks)], pure=False))
+        wall = time.perf_counter() - t1
+    return {"measure": "overhead", "tasks": tasks, "workers": workers, "cluster_start_s": round(started, 2),
+            "ms_per_task": round(1000 * wall / tasks, 3), "ms_per_task_per_worker": round(1000 * wall * workers / tasks, 3)}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--duration", type=float, default=5.0, help="sim.duration of the 64-run study [s]")
+    p.add_argument("--mc-duration", type=float, default=2.0, help="sim.duration of the Monte Carlo runs [s]")
+    p.add_argument("--mc-runs", type=int, default=1000)
+    args = p.parse_args()
+    workers = default_workers()
+    sets = [f"sim.duration={args.duration:g}"]
+    results = []
+    for w in (1, workers):
+        wall, rows = timed(overrides=sets, vary=GRID, seeds="1-8", workers=w)
+        assert len(rows) == 64 and not any(r["error"] for r in rows)
+        results.append({"measure": "64-run study", "workers": w, "wall_s": round(wall, 2),
+                        "runs_per_s": round(64 / wall, 2), "load_1min": os.getloadavg()[0]})
+        print(json.dumps(results[-1]), flush=True)
+    over = overhead_per_task(workers)
+    print(json.dumps(over), flush=True)
+    wall, rows = timed(overrides=[f"sim.duration={args.mc_duration:g}", "surface.mu_k=0.19"],
+                       sample=["surface.mu_s=uniform(0.192,0.288)"],  # mu 0.24 +- 20 %
+                       samples=args.mc_runs, seed=1, workers=workers)
+    slid = sum(r["slid"] or 0 for r in rows) / len(rows)
+    print(json.dumps({"measure": "Monte Carlo", "runs": len(rows), "workers": workers, "wall_s": round(wall, 2),
+                      "runs_per_s": round(len(rows) / wall, 2), "sim_duration_s": args.mc_duration,
+                      "fraction_slid": round(slid, 3), "load_1min": os.getloadavg()[0]}), flush=True)
+    speedup = results[0]["wall_s"] / results[1]["wall_s"]
+    print(f"speed-up {workers} workers / 1: x{speedup:.2f} (cluster start included); "
+          f"Dask overhead {over['ms_per_task_per_worker']:.2f} ms per task per worker")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
