@@ -19,6 +19,8 @@ import tempfile
 from functools import partial
 from pathlib import Path
 
+from coordinator.harness import free_port
+
 RUN_TIMEOUT = 3600.0  # s of wall time for one `platoon run`
 
 
@@ -32,12 +34,6 @@ def toml_text(value: dict) -> str:
         return json.dumps(v)  # numbers, booleans and strings are written alike in JSON and TOML
 
     return "".join(f"{k} = {val(v)}\n" for k, v in value.items() if v is not None)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _recording_dir(out: str | None) -> Path:
@@ -61,7 +57,7 @@ def process_row(payload: bytes, out: str | None = None) -> dict:
     rec_dir.mkdir(parents=True, exist_ok=True)
     data = json.loads(payload)
     data.pop("contract_version", None)
-    port = _free_port()
+    port = free_port()
     mcap = rec_dir / f"{key}.mcap"
     with tempfile.TemporaryDirectory(prefix="platoon-sweep-") as tmp:
         scenario = Path(tmp) / f"{data.get('name', 'run')}.toml"
