@@ -5,10 +5,11 @@ overhead per task (1000 no-op tasks on the same kind of cluster), and a 1000-run
 Carlo (surface.mu_s drawn uniformly in 0.24 +- 20 %) on the default cluster.
 
 Prints one JSON object per measurement and a summary line with the ratios. On a machine
-shared with other work only the ratios of one sitting mean anything; `load_1min` says how
-busy the machine was.
+shared with other work only the ratios of one sitting mean anything: the two 64-run
+studies are interleaved (`--rounds`), `cpu_s_per_run` (this process and its workers) does
+not depend on the load, and `load_1min` says how busy the machine was.
 
-  python benchmarks/sweep_scaling.py [--duration 5] [--mc-duration 2] [--mc-runs 1000]
+  python benchmarks/sweep_scaling.py [--duration S] [--mc-duration 2] [--mc-runs 1000]
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import argparse
 import json
 import logging
 import os
+import resource
 import sys
 import time
 from pathlib import Path
@@ -33,10 +35,18 @@ def _noop(payload: bytes) -> dict:
     return {"error": ""}
 
 
-def timed(**kw) -> tuple[float, list[dict]]:
-    t0 = time.perf_counter()
+def _cpu() -> float:
+    """CPU seconds of this process and of its finished children (a LocalCluster's workers
+    count once the cluster is closed)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def timed(**kw) -> tuple[float, float, list[dict]]:
+    """Wall and CPU seconds of one study (cluster start and stop included)."""
+    t0, c0 = time.perf_counter(), _cpu()
     rows = sweep("paper-platoon", **kw)
-    return time.perf_counter() - t0, rows
+    return time.perf_counter() - t0, _cpu() - c0, rows
 
 
 def overhead_per_task(workers: int, tasks: int = 1000) -> dict:
@@ -57,30 +67,35 @@ def overhead_per_task(workers: int, tasks: int = 1000) -> dict:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--duration", type=float, default=5.0, help="sim.duration of the 64-run study [s]")
+    p.add_argument("--duration", type=float, default=None,
+                   help="sim.duration of the 64-run study [s] (default: the scenario's, 16 s)")
     p.add_argument("--mc-duration", type=float, default=2.0, help="sim.duration of the Monte Carlo runs [s]")
     p.add_argument("--mc-runs", type=int, default=1000)
+    p.add_argument("--rounds", type=int, default=2, help="interleaved rounds of the two 64-run studies")
     args = p.parse_args()
     workers = default_workers()
-    sets = [f"sim.duration={args.duration:g}"]
-    results = []
-    for w in (1, workers):
-        wall, rows = timed(overrides=sets, vary=GRID, seeds="1-8", workers=w)
-        assert len(rows) == 64 and not any(r["error"] for r in rows)
-        results.append({"measure": "64-run study", "workers": w, "wall_s": round(wall, 2),
-                        "runs_per_s": round(64 / wall, 2), "load_1min": os.getloadavg()[0]})
-        print(json.dumps(results[-1]), flush=True)
+    sets = [] if args.duration is None else [f"sim.duration={args.duration:g}"]
+    walls: dict[int, list[float]] = {1: [], workers: []}
+    for rep in range(args.rounds):  # interleaved: a change of the machine's load hits both alike
+        for w in (1, workers):
+            wall, cpu, rows = timed(overrides=sets, vary=GRID, seeds="1-8", workers=w)
+            assert len(rows) == 64 and not any(r["error"] for r in rows)
+            walls[w].append(wall)
+            print(json.dumps({"measure": "64-run study", "round": rep, "workers": w, "wall_s": round(wall, 2),
+                              "runs_per_s": round(64 / wall, 2), "cpu_s_per_run": round(cpu / 64, 3),
+                              "load_1min": os.getloadavg()[0]}), flush=True)
     over = overhead_per_task(workers)
     print(json.dumps(over), flush=True)
-    wall, rows = timed(overrides=[f"sim.duration={args.mc_duration:g}", "surface.mu_k=0.19"],
+    wall, cpu, rows = timed(overrides=[f"sim.duration={args.mc_duration:g}", "surface.mu_k=0.19"],
                        sample=["surface.mu_s=uniform(0.192,0.288)"],  # mu 0.24 +- 20 %
                        samples=args.mc_runs, seed=1, workers=workers)
     slid = sum(r["slid"] or 0 for r in rows) / len(rows)
     print(json.dumps({"measure": "Monte Carlo", "runs": len(rows), "workers": workers, "wall_s": round(wall, 2),
-                      "runs_per_s": round(len(rows) / wall, 2), "sim_duration_s": args.mc_duration,
+                      "runs_per_s": round(len(rows) / wall, 2), "cpu_s_per_run": round(cpu / len(rows), 3),
+                      "sim_duration_s": args.mc_duration,
                       "fraction_slid": round(slid, 3), "load_1min": os.getloadavg()[0]}), flush=True)
-    speedup = results[0]["wall_s"] / results[1]["wall_s"]
-    print(f"speed-up {workers} workers / 1: x{speedup:.2f} (cluster start included); "
+    speedup = sum(walls[1]) / sum(walls[workers])
+    print(f"speed-up {workers} workers / 1: x{speedup:.2f} over {args.rounds} interleaved rounds (cluster start included); "
           f"Dask overhead {over['ms_per_task_per_worker']:.2f} ms per task per worker")
     return 0
 

@@ -64,10 +64,13 @@ def run(args, task=None) -> int:
     if study.reused and not args.json:
         print(f"platoon sweep: {study.reused} of {len(study.runs)} runs already in {args.out}; running "
               f"{len(todo)}", file=sys.stderr)
-    signal.signal(signal.SIGTERM, _sigterm)
-    workers = args.workers or default_workers()
-    with study_progress(len(todo), enabled=not args.json) as progress:
-        study_run.execute(study, todo, workers, args.scheduler, task=task or study_run.run_row, progress=progress)
+    before = signal.signal(signal.SIGTERM, _sigterm)
+    try:
+        with study_progress(len(todo), enabled=not args.json) as progress:
+            study_run.execute(study, todo, args.workers or default_workers(), args.scheduler,
+                              task=task or study_run.run_row, progress=progress)
+    finally:
+        signal.signal(signal.SIGTERM, before)
     _show(study, args)
     failed = study.failures()
     if failed:
@@ -92,7 +95,7 @@ def _show(study, args) -> None:
 
         print_grid(study)
     else:
-        print_study(study.out, study) if study.out else print_study(None, study)
+        print_study(None, study)
     if study.out is not None:
         print(f"results: {study.out}/runs.csv, points.csv, study.json" +
               ("" if args.no_plots else ", plots"), file=sys.stderr)

@@ -16,6 +16,9 @@ from coordinator.study_results import METRICS
 from recorder.plots import _figure
 
 COLS = 3
+UNITS = {"max_encoder_error": "m", "max_spacing_rms": "m", "total_slip_time": "s", "slid": "1 = slipped; mean: fraction",
+         "max_drift": "m", "failed_robots": "robots", "string_rms_first": "m", "string_rms_last": "m",
+         "worst_amplification": "ratio", "mean_amplification": "ratio"}
 
 
 def _num(text: str) -> float:
@@ -23,6 +26,10 @@ def _num(text: str) -> float:
         return float(text)
     except (TypeError, ValueError):
         return math.nan
+
+
+def _title(ax, metric: str) -> None:
+    ax.set_title(f"{metric} [{UNITS.get(metric, '')}]", fontsize=9)
 
 
 def _shown(rows: list[dict[str, str]], suffix: str) -> list[str]:
@@ -68,7 +75,7 @@ def plot_lines(out: Path, varied: list[str], points: list[dict[str, str]]) -> Pa
             ax.fill_between(xs, lo, hi, alpha=0.2, color=line.get_color())
             if labels:
                 ax.set_xticks(xs, labels)
-        ax.set_title(m, fontsize=9)
+        _title(ax, m)
         ax.set_xlabel(key, fontsize=8)
         if len(groups) > 1 and ax is axes[0]:
             ax.legend(fontsize=7)
@@ -91,7 +98,7 @@ def plot_heatmap(out: Path, varied: list[str], points: list[dict[str, str]]) -> 
         ax.set_yticks(range(len(v2)), v2, fontsize=7)
         ax.set_xlabel(k1, fontsize=8)
         ax.set_ylabel(k2, fontsize=8)
-        ax.set_title(m, fontsize=9)
+        _title(ax, m)
         fig.colorbar(im, ax=ax)
     return _save(fig, out / f"heatmap_{k1}_{k2}.png")
 
@@ -102,7 +109,7 @@ def plot_samples(out: Path, sampled: list[str], runs: list[dict[str, str]]) -> l
     fig, axes = _grid(metrics)
     for ax, m in zip(axes, metrics):
         ax.hist([v for v in (_num(r[m]) for r in ok) if math.isfinite(v)], bins=20)
-        ax.set_title(m, fontsize=9)
+        _title(ax, m)
     fig.suptitle(f"{len(ok)} runs", fontsize=10)
     written = [_save(fig, out / "histograms.png")]
     for key in sampled:
@@ -112,7 +119,7 @@ def plot_samples(out: Path, sampled: list[str], runs: list[dict[str, str]]) -> l
         fig, axes = _grid(metrics)
         for ax, m in zip(axes, metrics):
             ax.scatter(xs, [_num(r[m]) for r in ok], s=6)
-            ax.set_title(m, fontsize=9)
+            _title(ax, m)
             ax.set_xlabel(key, fontsize=8)
         written.append(_save(fig, out / f"scatter_{key}.png"))
     return written
