@@ -67,6 +67,7 @@ def dask_client(workers: int, scheduler: str | None):
     """A connected Client: to `scheduler`, or to a new LocalCluster of `workers` processes."""
     from distributed import Client, LocalCluster
 
+    logging.getLogger("distributed").setLevel(logging.ERROR)  # the client's warnings are not the user's business
     cluster = None
     if scheduler:
         try:
@@ -92,13 +93,21 @@ def default_workers() -> int:
 
 def run_local(items, task, on_result) -> None:
     """Every (index, payload) in this process, in order."""
+    from coordinator.study_task import error_row
+
     for index, payload in items:
-        on_result(index, task(payload))
+        try:
+            row = task(payload)
+        except Exception as exc:  # noqa: BLE001 (as a task that raises on a worker)
+            row = error_row(exc)
+        on_result(index, row)
 
 
 def run_dask(client, items, task, on_result) -> None:
     """One task per (index, payload); `on_result` as each finishes, whatever the order."""
     from distributed import as_completed
+
+    from coordinator.study_task import error_row
 
     token = uuid.uuid4().hex[:8]
     futures = {client.submit(task, payload, key=f"platoon-run-{token}-{index}", pure=False): index
@@ -108,6 +117,6 @@ def run_dask(client, items, task, on_result) -> None:
         try:
             row = fut.result()
         except Exception as exc:  # noqa: BLE001 (KilledWorker, a lost task: the run's error)
-            row = {"error": f"{type(exc).__name__}: {exc}".splitlines()[0]}
+            row = error_row(exc)
         fut.release()
         on_result(index, row)

@@ -38,6 +38,11 @@ def summary_row(summary) -> dict:
     return row
 
 
+def error_row(exc: BaseException) -> dict:
+    """The row of a run that raised: its exception in one line."""
+    return {"error": f"{type(exc).__name__}: {exc}".splitlines()[0]}
+
+
 def run_row(scenario_json: bytes) -> dict:
     """Run one resolved scenario in-process; `error` is empty or the exception in one line."""
     from coordinator.inprocess import run_inprocess
@@ -47,4 +52,4 @@ def run_row(scenario_json: bytes) -> dict:
         res = run_inprocess(from_json(scenario_json), trace=False)
         return dict(summary_row(res.summary), error="")
     except Exception as exc:  # noqa: BLE001 (a run's failure is a result of the study)
-        return {"error": f"{type(exc).__name__}: {exc}".splitlines()[0]}
+        return error_row(exc)
