@@ -15,6 +15,15 @@ from tests.conftest import free_port, wait_for
 DASK = str(Path(sys.executable).with_name("dask"))
 
 
+def failing_task(payload: bytes) -> dict:
+    """The real run, but the runs of limiter.safety = 0.8 get a scenario that cannot run."""
+    from coordinator.study_task import run_row
+
+    if b'"safety":0.8' in payload:
+        payload = payload.replace(b'"count":3', b'"count":0')
+    return run_row(payload)
+
+
 def _listening(port: int) -> bool:
     with socket.socket() as s:
         return s.connect_ex(("127.0.0.1", port)) == 0

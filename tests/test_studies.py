@@ -15,6 +15,7 @@ from coordinator.study_results import points
 from coordinator.study_spec import StudySpec, parse_sample, parse_vary, plan
 from coordinator.sweep import sweep
 from tests.conftest import free_port, platoon_cmd, run_platoon, wait_for
+from tests.dask_helpers import failing_task
 
 SHORT = ["sim.duration=2"]
 LONGER = ["sim.duration=4"]  # runs long enough for a kill to land mid-sweep
@@ -88,22 +89,13 @@ def test_resume_after_a_killed_sweep_gives_the_same_runs_csv(tmp_path):
     assert slid[("0.7", "true")] < slid[("0.7", "false")]  # the limit keeps the wheels from slipping
 
 
-def _failing_task(payload: bytes) -> dict:
-    """The real run, but the runs of limiter.safety = 0.8 get a scenario that cannot run."""
-    from coordinator.study_task import run_row
-
-    if b'"safety":0.8' in payload:
-        payload = payload.replace(b'"count":3', b'"count":0')
-    return run_row(payload)
-
-
 def test_a_failing_run_is_a_row_with_its_error_and_exit_1(tmp_path, capsys):
     from coordinator.cli import build_parser
     from coordinator.study_cli import run
 
     out = tmp_path / "study"
     args = build_parser().parse_args(["sweep", *STUDY[:-2], "--workers", "1", "--out", str(out), "--no-plots"])
-    assert run(args, task=_failing_task) == 1
+    assert run(args, task=failing_task) == 1
     err = capsys.readouterr().err
     assert "4 of 12 runs failed" in err
     rows = _rows(out / "runs.csv")

@@ -8,15 +8,15 @@ from __future__ import annotations
 import csv
 import signal
 import subprocess
-import sys
 
 import cloudpickle
 import pytest
 
 from coordinator.study_engine import version_problem
 from coordinator.sweep import sweep
+from tests import dask_helpers
 from tests.conftest import platoon_cmd, run_platoon, wait_for
-from tests.dask_helpers import DaskCluster
+from tests.dask_helpers import DaskCluster, failing_task
 
 SETS = ["sim.duration=2"]
 VARY = ["limiter.safety=0.8,0.9"]
@@ -85,24 +85,15 @@ def test_a_worker_killed_mid_sweep_loses_and_repeats_no_run(cluster, tmp_path):
     assert (out / "runs.csv").read_bytes() == (ref / "runs.csv").read_bytes()
 
 
-def _failing_task(payload: bytes) -> dict:
-    """The real run, but the runs of limiter.safety = 0.8 get a scenario that cannot run."""
-    from coordinator.study_task import run_row
-
-    if b'"safety":0.8' in payload:
-        payload = payload.replace(b'"count":3', b'"count":0')
-    return run_row(payload)
-
-
 def test_a_failing_run_on_dask_workers_is_a_row(cluster):
-    # the workers cannot import this test: a lambda goes by value (Dask's cloudpickle), and so
-    # does what it calls from this module
-    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    # the workers cannot import the tests: a lambda goes by value (Dask's cloudpickle), and so
+    # does what it calls from the helpers
+    cloudpickle.register_pickle_by_value(dask_helpers)
     try:
         rows = sweep("low-friction", SETS, vary=VARY, seeds="1-2", scheduler=cluster.address,
-                     task=lambda payload: _failing_task(payload))
+                     task=lambda payload: failing_task(payload))
     finally:
-        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+        cloudpickle.unregister_pickle_by_value(dask_helpers)
     assert [r["index"] for r in rows] == [0, 1, 2, 3]
     assert [bool(r["error"]) for r in rows] == [True, True, False, False]
     assert "count" in rows[0]["error"] and rows[2]["max_encoder_error"] > 0
