@@ -51,13 +51,17 @@ def _print_events(console, data: RunData) -> None:
 
 
 def add_arguments(p) -> None:
-    p.add_argument("file", help="an MCAP recording")
+    p.add_argument("file", help="an MCAP recording, or the --out folder of `platoon sweep`")
     p.add_argument("--out", default=None, help="folder for the PNG plots (default: next to the file)")
     p.add_argument("--no-plots", action="store_true", help="tables only")
 
 
 def run(args: argparse.Namespace) -> int:
-    """`platoon report FILE [--out DIR] [--no-plots]`."""
+    """`platoon report FILE [--out DIR] [--no-plots]`; a study's folder (`platoon sweep --out`) gets its table."""
+    if Path(args.file).is_dir():
+        from platoon_sim.analysis.study_report import report_study
+
+        return report_study(Path(args.file))
     try:
         data = load_run(args.file)
     except RecordingError as exc:

@@ -36,7 +36,7 @@ class _Parser(argparse.ArgumentParser):
 #: the recorder, rich or mcap just to read its flags (tests/coordinator/test_startup_imports.py).
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("platoon_sim.coordinator.run", "run a scenario: world, recorder and one process per robot"),
-    "sweep": ("platoon_sim.coordinator.sweep", "run a scenario in-process (no zenoh) over a grid of values, fast"),
+    "sweep": ("platoon_sim.coordinator.study.cli", "a study: in-process runs over a grid, seeds and random draws, on Dask"),
     "world": ("platoon_sim.world.process", "the world process (true dynamics and camera); started by `run`"),
     "robot": ("platoon_sim.robot_agent.process", "one robot's process (encoders, odometry, controller, limiter)"),
     "robot-host": ("platoon_sim.robot_agent.host", "several robots in one process, each with its own keys (docs/runtime.md)"),
@@ -44,7 +44,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("platoon_sim.recorder.replay.command", "republish a recording on zenoh with its original timing"),
     "info": ("platoon_sim.recorder.read.info", "duration, channels, counts and scenario of a recording"),
     "export": ("platoon_sim.recorder.formats.ros2", "a recording for other tools: --ros2 DIR writes a ROS 2 bag"),
-    "report": ("platoon_sim.analysis.report", "the paper's table and Fig. 5-style plots from a recording"),
+    "report": ("platoon_sim.analysis.report", "the paper's table and Fig. 5-style plots from a recording, or a study's table"),
     "compare": ("platoon_sim.analysis.compare", "two recordings side by side (e.g. limited against unlimited)"),
     "params": ("platoon_sim.coordinator.params", "robot parameters and what follows from them (tau_max, ...)"),
     "router": ("platoon_sim.coordinator.router", "a zenoh router for machines without zenohd (stand-in for docker's)"),
