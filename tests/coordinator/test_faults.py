@@ -15,7 +15,6 @@ from platoon_sim.coordinator.inprocess import run_inprocess
 from platoon_sim.coordinator.scenarios import load_scenario
 from platoon_sim.protocol.scenario.faults import KINDS, FaultSchedule
 from platoon_sim.protocol.scenario.spec import Fault, from_dict
-from tests.helpers.processes import run_platoon
 from tests.helpers.runs import Run, read_mcap
 
 

@@ -51,7 +51,7 @@ def test_run_waits_for_the_external_robot_and_says_how_to_start_it(tmp_path):
         stderr = tmp_path / "run1.stderr"
         said = wait_for(lambda: "examples/simple_robot.py" in stderr.read_text() and stderr.read_text(), 30)
         assert said, stderr.read_text()
-        assert f"waiting for external robot 2" in said
+        assert "waiting for external robot 2" in said
         assert f"{run.namespace}/ready/robot/2" in said  # what the gate waits for
         # world, recorder, robots 1 and 3: robot 2 is not started by the run
         kids = wait_for(lambda: len(run.children()) == 4 and run.children(), 30)

@@ -109,7 +109,7 @@ def test_the_last_clock_alone_ends_a_run_only_when_the_summary_is_overdue():
     ends the run SUMMARY_GRACE later instead of never."""
     import threading
 
-    from platoon_sim.coordinator.run import SUMMARY_GRACE, Coordinator
+    from platoon_sim.coordinator.supervisor import SUMMARY_GRACE, Coordinator
     from platoon_sim.coordinator.ending import SummaryGate
 
     from platoon_sim.coordinator.scenarios import load_scenario
