@@ -233,7 +233,7 @@ class Handle:
         and `ready` (declared just after it started the clock)."""
         import zenoh
 
-        from platoon_sim.protocol.runtime.bus import BusOptions
+        from platoon_sim.protocol.runtime.options import BusOptions
 
         session = zenoh.open(BusOptions(connect=[self.endpoint]).zenoh_config())
 

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import zenoh
 
-from platoon_sim.protocol.runtime.bus import BusOptions, StopFlag, check_endpoint, zenoh_log_to_stdout
+from platoon_sim.protocol.runtime.bus import StopFlag
+
+from platoon_sim.protocol.runtime.options import BusOptions, check_endpoint, zenoh_log_to_stdout
 
 
 def add_arguments(p) -> None:

@@ -21,8 +21,9 @@ from platoon_sim.coordinator.outcome import collect, exit_status, print_json, pr
 from platoon_sim.coordinator.supervisor import Coordinator, supervise, wait_for_processes
 from platoon_sim.protocol.errors import UserError
 from platoon_sim.protocol.runtime.argtypes import add_set_argument, bounded, folder, out_file
-from platoon_sim.protocol.runtime.bus import (DEFAULT_ENDPOINT, ENV_CONFIG_DIGEST, BusOptions, Node, StopFlag,
-                                              add_bus_args, config_digest)
+from platoon_sim.protocol.runtime.bus import Node, StopFlag
+from platoon_sim.protocol.runtime.options import (DEFAULT_ENDPOINT, ENV_CONFIG_DIGEST, BusOptions, add_bus_args,
+                                                  config_digest)
 from platoon_sim.protocol.scenario.spec import Scenario
 
 # robots; from this many on the coordinator is the run's zenoh router. 30 robots stay a mesh,

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from platoon_sim.protocol.errors import UserError
-from platoon_sim.protocol.runtime.bus import check_namespace, data_path_settings, identity_of
+from platoon_sim.protocol.runtime.options import check_namespace, data_path_settings, identity_of
 from platoon_sim.protocol.wire.keys import DEFAULT_NAMESPACE
 from platoon_sim.protocol.scenario.topology import neighbour_of
 from platoon_sim.protocol.runtime.argtypes import format_ids, parse_ids, robot_ids

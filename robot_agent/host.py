@@ -13,8 +13,9 @@ fails it); an agent with a `stall` or `slow` fault steps on a thread of its own
 from __future__ import annotations
 
 from platoon_sim.protocol.runtime.argtypes import format_ids, robot_ids
-from platoon_sim.protocol.runtime.bus import add_bus_args
-from platoon_sim.protocol.runtime.bus import Node, StopFlag, identity_of
+from platoon_sim.protocol.runtime.options import add_bus_args
+from platoon_sim.protocol.runtime.bus import Node, StopFlag
+from platoon_sim.protocol.runtime.options import identity_of
 from platoon_sim.protocol.scenario.faults import FaultSchedule
 from platoon_sim.protocol.scenario.spec import Scenario
 from platoon_sim.protocol.runtime.shell import run_process

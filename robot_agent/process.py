@@ -27,7 +27,7 @@ from platoon_sim.protocol.wire.messages import CameraFix, CameraPoses, CameraRob
 from platoon_sim.protocol.scenario.spec import Scenario
 from platoon_sim.protocol.runtime.shell import run_process
 from platoon_sim.robot_agent.core import RobotCore
-from platoon_sim.protocol.runtime.bus import add_bus_args
+from platoon_sim.protocol.runtime.options import add_bus_args
 from platoon_sim.protocol.runtime.argtypes import bounded
 
 NEIGHBOUR_POLL = 0.0002  # s between looks for a neighbour's state that sensors wait for

@@ -24,7 +24,7 @@ from platoon_sim.world.camera import Camera
 from platoon_sim.world.motor import failed_robot_torques
 from platoon_sim.world.dynamics import WorldCore
 from platoon_sim.world.truth import camera_message, truth_message
-from platoon_sim.protocol.runtime.bus import add_bus_args
+from platoon_sim.protocol.runtime.options import add_bus_args
 from platoon_sim.protocol.wire.keys import CLOCK_EVERY
 
 TOKEN_GRACE = 0.3  # s between a robot's token going and the robot being failed

@@ -16,7 +16,9 @@ import threading
 import time
 from typing import Callable, Protocol
 
-from platoon_sim.protocol.runtime.bus import BusOptions, Node, StopFlag, use_one_zenoh_thread, zenoh_log_to_stdout
+from platoon_sim.protocol.runtime.bus import Node, StopFlag
+
+from platoon_sim.protocol.runtime.options import BusOptions, use_one_zenoh_thread, zenoh_log_to_stdout
 from platoon_sim.protocol.scenario.spec import Scenario, ScenarioError, expected_processes, from_json
 
 COORDINATOR_GRACE = 1.0  # s a missing coordinator token is tolerated (a blip is not a death)

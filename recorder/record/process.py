@@ -25,8 +25,8 @@ import msgspec
 
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.runtime.argtypes import bounded
-from platoon_sim.protocol.runtime.bus import (BusOptions, Node, StopFlag, add_bus_args, use_one_zenoh_thread,
-                                              zenoh_log_to_stdout)
+from platoon_sim.protocol.runtime.bus import Node, StopFlag
+from platoon_sim.protocol.runtime.options import BusOptions, add_bus_args, use_one_zenoh_thread, zenoh_log_to_stdout
 from platoon_sim.protocol.wire.keys import CONTRACT_VERSION, Keys
 from platoon_sim.protocol.wire.limits import RunLimits
 from platoon_sim.protocol.wire.messages import Control, Event, WorldSummary

@@ -30,7 +30,8 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from platoon_sim.protocol.errors import PlatoonError, UserError
 from platoon_sim.protocol.runtime.argtypes import bounded
 from platoon_sim.protocol.wire import codec
-from platoon_sim.protocol.runtime.bus import ENV_NAMESPACE, BusOptions, Node, StopFlag, add_bus_args
+from platoon_sim.protocol.runtime.bus import Node, StopFlag
+from platoon_sim.protocol.runtime.options import ENV_NAMESPACE, BusOptions, add_bus_args
 from platoon_sim.protocol.wire.messages import Clock
 from platoon_sim.recorder.read import integrity
 from platoon_sim.recorder.formats import live_view

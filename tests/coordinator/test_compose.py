@@ -24,7 +24,7 @@ import pytest
 import yaml
 
 from platoon_sim.coordinator.cli import build_parser
-from platoon_sim.protocol.runtime.bus import DEFAULT_ENDPOINT
+from platoon_sim.protocol.runtime.options import DEFAULT_ENDPOINT
 from platoon_sim.coordinator.launcher import terminate
 from tests.helpers.processes import ROOT, free_port
 from tests.helpers.runs import read_mcap, wait_for

@@ -10,7 +10,7 @@ import time
 import pytest
 import zenoh
 
-from platoon_sim.protocol.runtime.bus import BusOptions
+from platoon_sim.protocol.runtime.options import BusOptions
 from tests.helpers.runs import Run, read_mcap
 
 pytestmark = pytest.mark.integration

@@ -13,7 +13,7 @@ import time
 import pytest
 import zenoh
 
-from platoon_sim.protocol.runtime.bus import BusOptions
+from platoon_sim.protocol.runtime.options import BusOptions
 from platoon_sim.coordinator.launcher import terminate
 from tests.helpers.processes import ROOT, free_port, wait_liveliness
 from tests.helpers.netns import VethHost, can_make_namespaces

@@ -9,7 +9,7 @@ import time
 import pytest
 import zenoh
 
-from platoon_sim.protocol.runtime.bus import BusOptions
+from platoon_sim.protocol.runtime.options import BusOptions
 
 from platoon_sim.recorder.read.reader import summary
 from tests.helpers.runs import Run, wait_for

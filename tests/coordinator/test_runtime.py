@@ -9,7 +9,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from platoon_sim.protocol.runtime.bus import BusOptions
+from platoon_sim.protocol.runtime.options import BusOptions
 from tests.helpers.runs import Run, events, read_mcap, wait_for
 
 pytestmark = pytest.mark.integration

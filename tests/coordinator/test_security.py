@@ -20,7 +20,7 @@ import pytest
 import zenoh
 
 from platoon_sim.protocol.wire import codec
-from platoon_sim.protocol.runtime.bus import BusOptions
+from platoon_sim.protocol.runtime.options import BusOptions
 from platoon_sim.protocol.wire.messages import Control, RobotTruth, Truth
 from tests.helpers.processes import ROOT, free_port, platoon_cmd, run_platoon, wait_for
 from tests.helpers.runs import Run, read_mcap

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import zenoh
 
-from platoon_sim.protocol.runtime.bus import BusOptions
+from platoon_sim.protocol.runtime.options import BusOptions
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.wire.messages import State
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import zenoh
 
 from platoon_sim.coordinator.harness import free_port, wait_for, wait_liveliness  # noqa: F401 (shared with the plugin)
-from platoon_sim.protocol.runtime.bus import BusOptions
+from platoon_sim.protocol.runtime.options import BusOptions
 
 ROOT = Path(__file__).resolve().parents[2]
 

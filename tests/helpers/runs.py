@@ -42,7 +42,7 @@ class Run:
         """Wait until the coordinator has started the clock (it declares its ready token just after)."""
         import zenoh
 
-        from platoon_sim.protocol.runtime.bus import BusOptions
+        from platoon_sim.protocol.runtime.options import BusOptions
 
         session = zenoh.open(BusOptions(connect=[self.endpoint]).zenoh_config())
         try:

@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 
 from platoon_sim.protocol.wire import codec
-from platoon_sim.protocol.runtime.bus import ONE_THREAD_RUNTIME, BusOptions, Node
+from platoon_sim.protocol.runtime.bus import Node
+from platoon_sim.protocol.runtime.options import ONE_THREAD_RUNTIME, BusOptions
 from platoon_sim.protocol.wire.limits import RunLimits
 from platoon_sim.protocol.wire.messages import State
 from platoon_sim.protocol.scenario.spec import from_dict
@@ -63,7 +64,7 @@ def test_queued_subscriber_hands_over_valid_messages_in_order_and_counts_bad_one
 
 
 def _runtime_in_child(env: dict) -> str:
-    code = ("import os; from platoon_sim.protocol.runtime.bus import use_one_zenoh_thread; use_one_zenoh_thread(); "
+    code = ("import os; from platoon_sim.protocol.runtime.options import use_one_zenoh_thread; use_one_zenoh_thread(); "
             "print(os.environ['ZENOH_RUNTIME'])")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=30)
     return out.stdout.strip()

@@ -10,7 +10,7 @@ import msgspec
 import pytest
 import zenoh
 
-from platoon_sim.protocol.runtime.bus import BusOptions
+from platoon_sim.protocol.runtime.options import BusOptions
 from platoon_sim.protocol.wire.contract import DOC, generated, render
 from platoon_sim.protocol.wire.keys import CHANNELS, CONTRACT_VERSION, Keys, channel_for
 from platoon_sim.protocol.wire.messages import Pose, State, Status
