@@ -29,7 +29,7 @@ from platoon_sim.protocol.scenario.spec import from_json  # noqa: E402
 from platoon_sim.recorder.channels import is_internal
 from platoon_sim.recorder.read import reader  # noqa: E402
 from platoon_sim.recorder.record.writer import RecordingWriter  # noqa: E402
-from platoon_sim.recorder.record.process import Recorder  # noqa: E402
+from platoon_sim.recorder.record.recorder import Recorder
 
 
 def load(path: Path) -> tuple[list[tuple[str, bytes, int]], str, RunLimits | None]:

@@ -12,7 +12,7 @@ from platoon_sim.protocol.wire.keys import Keys
 from platoon_sim.protocol.wire.messages import (CameraPoses, CameraRobot, Clock, Control, Event, Pose, RobotTruth, Status,
                                                 Truth, WheelTruth)
 from platoon_sim.recorder.channels import message_schema, schema_name
-from platoon_sim.recorder.record.process import Recorder
+from platoon_sim.recorder.record.recorder import Recorder
 from platoon_sim.recorder.record.writer import RecordingWriter
 from tests.helpers.processes import endpoint, free_port, open_session
 

@@ -24,7 +24,7 @@ from platoon_sim.recorder.formats import foxglove
 from platoon_sim.recorder.read import reader
 from platoon_sim.recorder.record.writer import RecordingWriter
 from platoon_sim.recorder.channels import inline_json_schema
-from platoon_sim.recorder.record.process import Recorder
+from platoon_sim.recorder.record.recorder import Recorder
 
 KEYS = Keys("platoon")
 
