@@ -1,1 +1,2 @@
-"""Reading: a recording's messages and metadata, damage found and repaired, `platoon info`."""
+"""Reading: a recording's messages and metadata (`reader`), damage found (`integrity`) and repaired
+(`recovery`), bounded decompression (`bounded`), `platoon info` (`info`)."""

@@ -17,6 +17,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from platoon_sim.recorder.read import integrity as integrity_mod
+from platoon_sim.recorder.read import recovery
 from platoon_sim.recorder.completeness import contract_version, from_metadata, missing_text
 from platoon_sim.recorder.read.integrity import Integrity
 from platoon_sim.recorder.read.reader import RecordingError, RecordingSummary, read_scenario, summary
@@ -155,7 +156,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _recover(src: str, dst: str) -> int:
     try:
-        rec = integrity_mod.recover(src, dst)
+        rec = recovery.recover(src, dst)
     except RecordingError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -32,11 +32,10 @@ from typing import Iterator
 import msgspec
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, MessageIndex, Metadata,
-                          Schema)
+from mcap.records import (Channel, Chunk, DataEnd, Footer, Message, MessageIndex)
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from platoon_sim.recorder.read.reader import RecordingError, open_recording
+from platoon_sim.recorder.read.reader import open_recording
 
 from platoon_sim.recorder.channels import MAGIC, is_internal
 from platoon_sim.recorder.read import bounded
@@ -47,7 +46,7 @@ except ImportError:  # pragma: no cover
     zstandard = None
 
 _KNOWN_OPCODES = {int(op) for op in Opcode}
-_RECORD_ERRORS = (Exception,)  # damaged bytes can make the record parsers raise anything
+RECORD_ERRORS = (Exception,)  # damaged bytes can make the record parsers raise anything
 
 
 class _Step(msgspec.Struct):
@@ -240,7 +239,7 @@ def _partial_chunk(content: bytes) -> list:
         compression = stream.read_prefixed_string()
         stream.read8()
         rest = content[stream.count:]
-    except _RECORD_ERRORS:
+    except RECORD_ERRORS:
         return []
     raw = bounded.partial(rest, compression)
     records, pos = [], 0
@@ -252,13 +251,13 @@ def _partial_chunk(content: bytes) -> list:
             records += breakup_chunk(Chunk(compression="", data=raw[pos:pos + 9 + length], message_start_time=start,
                                            message_end_time=end, uncompressed_crc=0,
                                            uncompressed_size=9 + length))
-        except _RECORD_ERRORS:
+        except RECORD_ERRORS:
             break
         pos += 9 + length
     return records
 
 
-def _records(path: Path, result: Integrity) -> Iterator[object]:
+def intact_records(path: Path, result: Integrity) -> Iterator[object]:
     """Every intact record (chunks broken up) in file order, filling `result` with damage."""
     f = open_recording(path)
     try:
@@ -271,61 +270,67 @@ def _records(path: Path, result: Integrity) -> Iterator[object]:
             damaged: ChunkDamage | None = None  # the last chunk, while its message indexes follow
             for rec in _walk(data, result):
                 if rec.opcode == Opcode.CHUNK:
-                    damaged = None
-                    index = result.chunks
-                    result.chunks += 1
-                    if rec.cut:
-                        inner = _partial_chunk(rec.content)
-                        result.salvaged = sum(isinstance(r, Message) for r in inner)
-                        yield from inner
-                        continue
-                    try:
-                        chunk = _parse(rec)
-                    except _RECORD_ERRORS as exc:
-                        damaged = ChunkDamage(index, rec.offset, 0, 0, f"has an unreadable header ({exc})")
-                        result.corrupt.append(damaged)
-                        continue
-                    try:
-                        inner = _chunk_records(chunk)
-                    except _RECORD_ERRORS as exc:
-                        why = ("fails its CRC" if "crc" in str(exc).lower()
-                               else f"does not decompress or parse ({type(exc).__name__}: {exc})")
-                        damaged = ChunkDamage(index, rec.offset, chunk.message_start_time, chunk.message_end_time,
-                                              why)
-                        result.corrupt.append(damaged)
-                        continue
+                    inner, damaged = _chunk_contents(rec, result)
                     for r in inner:
                         if isinstance(r, Channel):
                             channels[r.id] = r.topic
                         yield r
-                    continue
-                if rec.cut:
-                    continue
-                try:
-                    obj = _parse(rec)
-                except _RECORD_ERRORS as exc:
-                    result.problems.append(f"record at byte {rec.offset} does not parse ({exc})")
-                    continue
-                if isinstance(obj, MessageIndex):
-                    if damaged is not None:
-                        topic = channels.get(obj.channel_id, f"channel {obj.channel_id}")
-                        damaged.lost[topic] = damaged.lost.get(topic, 0) + len(obj.records)
-                    continue
-                damaged = None
-                if isinstance(obj, Channel):
-                    channels[obj.id] = obj.topic
-                if isinstance(obj, DataEnd):
-                    if obj.data_section_crc and zlib.crc32(data[:rec.offset]) != obj.data_section_crc:
-                        result.problems.append("the data section's CRC does not match")
-                if isinstance(obj, Footer):
-                    if obj.summary_crc and obj.summary_start:
-                        covered = data[obj.summary_start:rec.offset + 1 + 8 + 16]
-                        if zlib.crc32(covered) != obj.summary_crc:
-                            result.problems.append("the summary section's CRC does not match "
-                                                   "(its index and counts cannot be trusted)")
-                yield obj
+                elif not rec.cut:
+                    obj, damaged = _top_level(rec, data, result, channels, damaged)
+                    if obj is not None:
+                        yield obj
     finally:
         f.close()
+
+
+def _chunk_contents(rec, result: Integrity) -> tuple[list, ChunkDamage | None]:
+    """A chunk's records (what can be salvaged of a cut last one), or none and its damage."""
+    index = result.chunks
+    result.chunks += 1
+    if rec.cut:
+        inner = _partial_chunk(rec.content)
+        result.salvaged = sum(isinstance(r, Message) for r in inner)
+        return inner, None
+    try:
+        chunk = _parse(rec)
+    except RECORD_ERRORS as exc:
+        damaged = ChunkDamage(index, rec.offset, 0, 0, f"has an unreadable header ({exc})")
+        result.corrupt.append(damaged)
+        return [], damaged
+    try:
+        return _chunk_records(chunk), None
+    except RECORD_ERRORS as exc:
+        why = ("fails its CRC" if "crc" in str(exc).lower()
+               else f"does not decompress or parse ({type(exc).__name__}: {exc})")
+        damaged = ChunkDamage(index, rec.offset, chunk.message_start_time, chunk.message_end_time, why)
+        result.corrupt.append(damaged)
+        return [], damaged
+
+
+def _top_level(rec, data, result: Integrity, channels: dict[int, str], damaged: ChunkDamage | None):
+    """A record outside chunks: (the record or None, the damaged chunk its indexes still describe)."""
+    try:
+        obj = _parse(rec)
+    except RECORD_ERRORS as exc:
+        result.problems.append(f"record at byte {rec.offset} does not parse ({exc})")
+        return None, damaged
+    if isinstance(obj, MessageIndex):
+        if damaged is not None:
+            topic = channels.get(obj.channel_id, f"channel {obj.channel_id}")
+            damaged.lost[topic] = damaged.lost.get(topic, 0) + len(obj.records)
+        return None, damaged
+    if isinstance(obj, Channel):
+        channels[obj.id] = obj.topic
+    if isinstance(obj, DataEnd):
+        if obj.data_section_crc and zlib.crc32(data[:rec.offset]) != obj.data_section_crc:
+            result.problems.append("the data section's CRC does not match")
+    if isinstance(obj, Footer):
+        if obj.summary_crc and obj.summary_start:
+            covered = data[obj.summary_start:rec.offset + 1 + 8 + 16]
+            if zlib.crc32(covered) != obj.summary_crc:
+                result.problems.append("the summary section's CRC does not match "
+                                       "(its index and counts cannot be trusted)")
+    return obj, None
 
 
 # ---------------------------------------------------------------------------- API
@@ -349,7 +354,7 @@ def check(path: str | Path, steps: bool = True) -> Integrity:
     topics: dict[int, str] = {}
     seen: dict[str, set[int]] = {}
     unstepped: set[str] = set()
-    for rec in _records(p, result):
+    for rec in intact_records(p, result):
         if isinstance(rec, Channel):
             topics[rec.id] = rec.topic
         elif isinstance(rec, Message):
@@ -377,96 +382,3 @@ def check(path: str | Path, steps: bool = True) -> Integrity:
         if missing:
             result.gaps.append(StepGaps(topic, first, last, len(seen[topic]), missing))
     return result
-
-
-@dataclass
-class Recovered:
-    messages: int
-    chunks_dropped: int
-    salvaged_from_cut_chunk: int
-    integrity: Integrity
-
-
-def recover(src: str | Path, dst: str | Path) -> Recovered:
-    """Write `dst`, a complete and indexed MCAP file of everything intact in `src`."""
-    from mcap.writer import CompressionType, Writer
-
-    src, dst = Path(src), Path(dst)
-    open_recording(src).close()  # first: a path that is no file (a symlink loop, a FIFO) is refused here
-    if src.resolve() == dst.resolve():
-        raise RecordingError(f"{dst}: --recover needs a new file, not the damaged one itself")
-    result = Integrity(path=src, size=src.stat().st_size)
-    schemas: dict[int, Schema] = {}
-    channel_map: dict[int, int] = {}
-    schema_map: dict[int, int] = {0: 0}
-    pending: dict[int, Channel] = {}
-    written = 0
-    seen_metadata: set[tuple] = set()
-    try:
-        out = open(dst, "wb")
-    except OSError as exc:
-        raise RecordingError(f"{dst}: cannot write: {exc.strerror or exc}") from None
-    pending.update(_summary_channels(src, schemas))
-    with out:
-        writer = Writer(out, compression=CompressionType.ZSTD if zstandard is not None else CompressionType.NONE)
-        started = False
-        in_summary = False
-        for rec in _records(src, result):
-            if isinstance(rec, Header):
-                if not started:
-                    writer.start(profile=rec.profile, library=rec.library)
-                    started = True
-                continue
-            if not started:
-                writer.start()
-                started = True
-            if isinstance(rec, DataEnd):
-                in_summary = True  # the summary repeats schemas and channels: already written
-                continue
-            if isinstance(rec, Schema):
-                schemas[rec.id] = rec
-                if rec.id not in schema_map and not in_summary:
-                    schema_map[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
-            elif isinstance(rec, Channel):
-                pending[rec.id] = rec
-            elif isinstance(rec, Message):
-                cid = channel_map.get(rec.channel_id)
-                if cid is None:
-                    ch = pending.get(rec.channel_id)
-                    if ch is None:
-                        continue  # its channel was in a corrupt chunk: cannot be placed
-                    if ch.schema_id not in schema_map:
-                        sch = schemas.get(ch.schema_id)
-                        schema_map[ch.schema_id] = 0 if sch is None else writer.register_schema(
-                            sch.name, sch.encoding, sch.data)
-                    cid = channel_map[rec.channel_id] = writer.register_channel(
-                        ch.topic, ch.message_encoding, schema_map[ch.schema_id], dict(ch.metadata))
-                writer.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
-                written += 1
-            elif isinstance(rec, Metadata):
-                key = (rec.name, tuple(sorted(rec.metadata.items())))
-                if key not in seen_metadata:
-                    seen_metadata.add(key)
-                    writer.add_metadata(rec.name, dict(rec.metadata))
-            elif isinstance(rec, Attachment) and not in_summary:
-                writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
-        if not started:
-            writer.start()
-        writer.finish()
-    return Recovered(written, len(result.corrupt), result.salvaged, result)
-
-
-def _summary_channels(path: Path, schemas: dict[int, Schema]) -> dict[int, Channel]:
-    """Channels (and their schemas) from the summary section, when the file has a readable
-    one: a channel first defined in a corrupt chunk can then still be placed."""
-    from mcap.reader import SeekingReader
-
-    try:
-        with open(path, "rb") as f:
-            summary = SeekingReader(f).get_summary()
-    except _RECORD_ERRORS:
-        return {}
-    if summary is None:
-        return {}
-    schemas.update(summary.schemas)
-    return dict(summary.channels)
