@@ -60,97 +60,122 @@ def run_inprocess(sc: Scenario, steps: int | None = None, trace: bool = True,
                   robot_initial_poses: list | None = None) -> InProcessResult:
     """Step world and robots together; `robot_initial_poses` starts the robots' odometry
     elsewhere than the world's start poses (an initial tracking error)."""
-    n = sc.robots.count
-    ids = list(range(1, n + 1))
-    world = WorldCore(sc.params, sc, np.array(sc.robots.start_poses(), dtype=float))
-    camera = Camera(sc.camera, sc.sim.seed, n)
-    robots = [RobotCore(sc, rid, initial_pose=None if robot_initial_poses is None else robot_initial_poses[rid - 1])
-              for rid in ids]
-    summary = RunSummary.for_scenario(sc)
-    tr = Trace()
-    dt = sc.sim.control_period
+    run = _Loop(sc, robot_initial_poses)
     steps = sc.sim.steps if steps is None else steps
-    faults = FaultSchedule.of(sc)
-    events: list[tuple[int, str, int, str]] = []
-    observations: list = []
-    active = np.ones(n, dtype=bool)
-    held: list[list[CameraPoses]] = [[] for _ in ids]  # frames not yet handed to each robot
-    poses_prev: list = [None] * n
-    camera_frame = -1
-    tau = np.zeros((n, 2))
     for k in range(steps + 1):
-        t = k * dt
-        silent = [faults.silent(rid, t) for rid in ids]
-        summary.on_truth(truth_message(world, k, t, ids, active))
-        for frame, t_capture, noisy in camera.poll(t, world.axle_pose()):
-            camera_frame = frame
-            msg = camera_message(frame, t, t_capture, ids, noisy)
-            summary.on_camera(msg)
-            for i, r in enumerate(robots):
-                if silent[i] in (None, "stall"):  # a stalled robot finds them waiting when it resumes
-                    held[i].append(msg)
-        for i, r in enumerate(robots):
-            if silent[i] is None:
-                for msg in held[i]:
-                    r.on_camera(msg)
-                held[i].clear()
+        t = k * run.dt
+        silent = [run.faults.silent(rid, t) for rid in run.ids]
+        run.summary.on_truth(truth_message(run.world, k, t, run.ids, run.active))
+        run.deliver_camera(t, silent)
         if k == steps:
             break
-        angles = world.wheel_angle
+        poses_now, limits, status_err, mu = run.step_robots(k, t, silent)
+        run.poses_prev = poses_now
+        run.share_observations()
+        truth_before = run.world.axle_pose().copy() if trace else None
+        run.world.step(*failed_robot_torques(run.tau, run.active, run.world.wheel_rate, sc.params,
+                                             sc.sim.failed_robot))
+        if trace:
+            run.record(t, truth_before, poses_now, limits, status_err, mu)
+    return InProcessResult(run.summary, run.trace.arrays(), run.world, run.robots, run.events, run.observations)
+
+
+class _Loop:
+    """The state of an in-process run between its steps, and what one step does."""
+
+    def __init__(self, sc: Scenario, robot_initial_poses: list | None):
+        n = sc.robots.count
+        self.sc, self.n, self.ids = sc, n, list(range(1, n + 1))
+        self.world = WorldCore(sc.params, sc, np.array(sc.robots.start_poses(), dtype=float))
+        self.camera = Camera(sc.camera, sc.sim.seed, n)
+        self.robots = [RobotCore(sc, rid, initial_pose=None if robot_initial_poses is None
+                                 else robot_initial_poses[rid - 1]) for rid in self.ids]
+        self.summary = RunSummary.for_scenario(sc)
+        self.trace = Trace()
+        self.dt = sc.sim.control_period
+        self.faults = FaultSchedule.of(sc)
+        self.events: list[tuple[int, str, int, str]] = []
+        self.observations: list = []
+        self.active = np.ones(n, dtype=bool)
+        self.held: list[list[CameraPoses]] = [[] for _ in self.ids]  # frames not yet handed to each robot
+        self.poses_prev: list = [None] * n
+        self.camera_frame = -1
+        self.tau = np.zeros((n, 2))
+
+    def deliver_camera(self, t: float, silent: list) -> None:
+        """The frames due by `t`, to the summary and to every robot that is listening."""
+        for frame, t_capture, noisy in self.camera.poll(t, self.world.axle_pose()):
+            self.camera_frame = frame
+            msg = camera_message(frame, t, t_capture, self.ids, noisy)
+            self.summary.on_camera(msg)
+            for i in range(self.n):
+                if silent[i] in (None, "stall"):  # a stalled robot finds them waiting when it resumes
+                    self.held[i].append(msg)
+        for i, r in enumerate(self.robots):
+            if silent[i] is None:
+                for msg in self.held[i]:
+                    r.on_camera(msg)
+                self.held[i].clear()
+
+    def step_robots(self, k: int, t: float, silent: list):
+        """Every robot's step k (a silent one fails, a returning one rejoins); what they sent."""
+        angles = self.world.wheel_angle
         poses_now = []
-        limits = np.zeros(n)
-        status_err = np.zeros((n, 3))
-        mu = np.zeros(n)
-        for i, r in enumerate(robots):
-            why = silent[i]
-            if why is not None:  # no command for step k: the world fails the robot
-                if active[i]:
-                    active[i] = False
-                    summary.on_event("robot_failed", r.robot_id)
-                    events.append((k, "robot_failed", r.robot_id, why))
+        limits, status_err, mu = np.zeros(self.n), np.zeros((self.n, 3)), np.zeros(self.n)
+        for i, r in enumerate(self.robots):
+            if silent[i] is not None:  # no command for step k: the world fails the robot
+                self._fail(i, k, silent[i])
                 poses_now.append(None)
                 status_err[i] = np.nan
                 mu[i] = np.nan
                 continue
-            if not active[i]:  # back after a stall or a link loss
-                active[i] = True
-                summary.on_event("robot_rejoined", r.robot_id)
-                events.append((k, "robot_rejoined", r.robot_id, ""))
+            if not self.active[i]:  # back after a stall or a link loss
+                self.active[i] = True
+                self.summary.on_event("robot_rejoined", r.robot_id)
+                self.events.append((k, "robot_rejoined", r.robot_id, ""))
             s = Sensors(step=k, t=t, wheel_angle_r=float(angles[i, 0]), wheel_angle_l=float(angles[i, 1]),
-                        camera_frame=camera_frame)
+                        camera_frame=self.camera_frame)
             nb = None
             if r.needs_neighbour(k) and r.neighbour_id is not None:
-                nb = poses_prev[r.neighbour_id - 1]
+                nb = self.poses_prev[r.neighbour_id - 1]
             out = r.step(s, nb)
             for note in r.take_notices():  # what the robot's shell would publish as events
-                events.append((k, note.kind, r.robot_id, note.message))
-                summary.on_event(note.kind, r.robot_id)
+                self.events.append((k, note.kind, r.robot_id, note.message))
+                self.summary.on_event(note.kind, r.robot_id)
             st = out.state  # what the robot would publish: cmd, pose and status in one
-            tau[i] = (st.tau_r, st.tau_l)
+            self.tau[i] = (st.tau_r, st.tau_l)
             poses_now.append(st)
-            summary.on_pose(i + 1, st)
-            summary.on_status(i + 1, st)
+            self.summary.on_pose(i + 1, st)
+            self.summary.on_status(i + 1, st)
             limits[i] = st.tau_limit
             status_err[i] = (st.x_e, st.y_e, st.phi_e)
             mu[i] = st.mu_estimate
-        poses_prev = poses_now
-        for r in robots:  # estimator.shared_map: what the robot would publish, to every other robot
+        return poses_now, limits, status_err, mu
+
+    def _fail(self, i: int, k: int, why: str) -> None:
+        if self.active[i]:
+            self.active[i] = False
+            rid = self.robots[i].robot_id
+            self.summary.on_event("robot_failed", rid)
+            self.events.append((k, "robot_failed", rid, why))
+
+    def share_observations(self) -> None:
+        """estimator.shared_map: what each robot would publish, to every other robot."""
+        for r in self.robots:
             for obs in r.take_observations():
-                observations.append(obs)
-                for other in robots:
+                self.observations.append(obs)
+                for other in self.robots:
                     other.on_friction(obs)
-        truth_before = world.axle_pose().copy() if trace else None
-        world.step(*failed_robot_torques(tau, active, world.wheel_rate, sc.params, sc.sim.failed_robot))
-        if trace:
-            tr.t.append(t)
-            tr.truth_pose.append(truth_before)
-            tr.encoder_pose.append(np.array([[p.x, p.y, p.phi] if p is not None else [np.nan] * 3
-                                             for p in poses_now]))
-            tr.tau_applied.append(np.asarray(world.wheels["torque"]).copy())
-            tr.tau_cmd.append(tau.copy())
-            tr.tau_limit.append(limits)
-            tr.slipping.append(np.asarray(world.wheels["slipping"]).copy())
-            tr.slip_speed.append(np.asarray(world.wheels["slip_speed"]).copy())
-            tr.mu_estimate.append(mu)
-            tr.errors.append(status_err)
-    return InProcessResult(summary, tr.arrays(), world, robots, events, observations)
+
+    def record(self, t: float, truth_before, poses_now, limits, status_err, mu) -> None:
+        tr, w = self.trace, self.world
+        tr.t.append(t)
+        tr.truth_pose.append(truth_before)
+        tr.encoder_pose.append(np.array([[p.x, p.y, p.phi] if p is not None else [np.nan] * 3 for p in poses_now]))
+        tr.tau_applied.append(np.asarray(w.wheels["torque"]).copy())
+        tr.tau_cmd.append(self.tau.copy())
+        tr.tau_limit.append(limits)
+        tr.slipping.append(np.asarray(w.wheels["slipping"]).copy())
+        tr.slip_speed.append(np.asarray(w.wheels["slip_speed"]).copy())
+        tr.mu_estimate.append(mu)
+        tr.errors.append(status_err)

@@ -1,2 +1,2 @@
-"""`platoon replay`: `command` (the CLI), `source` (merged files), `control` (pause/step/seek
+"""`platoon replay`: `command` (the CLI), `player` (pacing and commands), `source` (merged files), `control` (pause/step/seek
 over zenoh), `timeline` (pacing messages by their log time)."""
