@@ -30,7 +30,8 @@ from platoon_sim.protocol.wire.limits import RunLimits
 from platoon_sim.protocol.runtime.shell import settle_memory, watch_coordinator
 from platoon_sim.recorder.formats import live_view
 from platoon_sim.recorder.completeness import missing_text
-from platoon_sim.recorder.record.writer import COMPRESSIONS, RecordingWriter, SplitWriter
+from platoon_sim.recorder.record.split import SplitWriter
+from platoon_sim.recorder.record.writer import COMPRESSIONS, RecordingWriter
 from platoon_sim.recorder.record.recorder import Recorder, finite_number
 
 class RecorderProcess:
