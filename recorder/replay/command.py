@@ -140,7 +140,14 @@ class ReplayPlan:
     last: int  # and where it ends
     control_ns: str
     requested_ns: str | None
-    args: argparse.Namespace  # the playback options (rate, loop, clock, wait, delay, foxglove, quiet)
+    rate: float  # 0: as fast as possible
+    loop: bool
+    start_paused: bool
+    clock_hz: float | None  # publish the playback's own clock at this rate
+    wait: float  # s to wait for a subscriber
+    delay: float  # s to wait after that
+    foxglove: tuple[str, int] | None
+    quiet: bool
 
     @property
     def span(self) -> float:
@@ -170,7 +177,9 @@ def build_plan(args: argparse.Namespace) -> ReplayPlan:
     ends = [s.end_ns for s in summaries if s.end_ns is not None]
     first = start_ns if start_ns is not None else min(starts, default=0)
     last = min(end_ns, max(ends, default=0)) if end_ns is not None else max(ends, default=0)
-    return ReplayPlan(files, summaries, keys, sources, start_ns, end_ns, first, last, ctl_ns, requested, args)
+    return ReplayPlan(files, summaries, keys, sources, start_ns, end_ns, first, last, ctl_ns, requested,
+                      args.rate, args.loop, args.start_paused, args.clock, args.wait, args.delay, args.foxglove,
+                      getattr(args, "quiet", False))
 
 
 def _channels(args, files, summaries, match, requested, ctl_ns) -> tuple[list[str], list[Source]]:
@@ -221,7 +230,7 @@ def run(args: argparse.Namespace) -> int:
 
 def play(plan: ReplayPlan, node: Node) -> int:
     """Play `plan` on `node` until its end, a `stop` or a signal; closes the node."""
-    a, stop, err = plan.args, StopFlag(), Console(stderr=True)
+    stop, err = StopFlag(), Console(stderr=True)
     t_wall = time.monotonic()
     try:
         out = _Outputs(node, plan)
@@ -230,23 +239,23 @@ def play(plan: ReplayPlan, node: Node) -> int:
         raise
     sent = 0
     try:
-        if a.foxglove is not None:
+        if plan.foxglove is not None:
             out.open_view(err)
-        timeline = Timeline(a.rate, plan.first, paused=a.start_paused)
+        timeline = Timeline(plan.rate, plan.first, paused=plan.start_paused)
         out.ahead = ReadAhead(lambda frm: merged(plan.sources, frm if frm is not None else plan.start_ns,
-                                                 plan.end_ns), a.loop)
+                                                 plan.end_ns), plan.loop)
         progress, task = _progress(err, plan)
         player = Player(
             out.ahead, timeline, out.publish, plan.first, plan.last, _period_ns(plan.files[0]),
             status=lambda msg: out.status_pub.put(codec.encode(msg)),
             clock=(lambda msg: out.clock_pub.put(codec.encode(msg))) if out.clock_pub is not None else None,
-            clock_hz=a.clock,
+            clock_hz=plan.clock_hz,
             progress=lambda log, n: progress.update(
                 task, completed=min(plan.span, max(0.0, (log - plan.first) / 1e9)), sent=n))
         out.listen(player, err)
-        out.wait_for_subscribers(a.wait, stop)
-        if a.delay and not stop:
-            stop.wait(a.delay)
+        out.wait_for_subscribers(plan.wait, stop)
+        if plan.delay and not stop:
+            stop.wait(plan.delay)
         with progress:
             sent = player.run(stop)
             progress.update(task, completed=plan.span or 1.0, sent=sent)
@@ -259,7 +268,7 @@ def play(plan: ReplayPlan, node: Node) -> int:
     if sent == 0 and not stop and not player.quit:
         return _error(f"{', '.join(map(str, plan.files))}: no message of the selected channels between "
                       f"{plan.first / 1e9:.3f} s and {plan.last / 1e9:.3f} s")
-    if not a.quiet:
+    if not plan.quiet:
         source_ns, requested = plan.summaries[0].namespace, plan.requested_ns
         err.print(f"replayed {sent} messages on {len(plan.keys)} channels in {time.monotonic() - t_wall:.1f} s"
                   f"{' (interrupted)' if stop else ''}"
@@ -272,7 +281,7 @@ def _progress(err: Console, plan: ReplayPlan):
     progress = Progress(TextColumn("[bold]replay[/]"), BarColumn(),
                         TextColumn("{task.completed:.2f}/{task.total:.2f} s sim"),
                         TextColumn("{task.fields[sent]} msgs"), TimeElapsedColumn(),
-                        console=err, disable=plan.args.quiet or not err.is_terminal, transient=False)
+                        console=err, disable=plan.quiet or not err.is_terminal, transient=False)
     return progress, progress.add_task("replay", total=plan.span or 1.0, sent=0)
 
 
@@ -285,8 +294,8 @@ class _Outputs:
         self.pubs = [node.session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
                      for k in plan.keys]
         self.status_pub = node.publisher(control.status_key(plan.control_ns))  # undeclared by node.close()
-        self.clock_pub = node.publisher(f"{plan.control_ns}/sim/clock") if plan.args.clock is not None else None
-        self.control_ns, self.foxglove, self.quiet = plan.control_ns, plan.args.foxglove, plan.args.quiet
+        self.clock_pub = node.publisher(f"{plan.control_ns}/sim/clock") if plan.clock_hz is not None else None
+        self.control_ns, self.foxglove, self.quiet = plan.control_ns, plan.foxglove, plan.quiet
         self.view = self.feed = self.keyboard = self.ahead = None
 
     def open_view(self, err: Console) -> None:
