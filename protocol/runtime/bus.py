@@ -12,6 +12,7 @@ from typing import Callable
 
 import zenoh
 
+from platoon_sim.protocol.runtime.rejects import RejectCounts
 from platoon_sim.protocol.runtime.options import BusOptions, config_digest, ENV_CONFIG_DIGEST, EXPRESS, identity_of
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.wire.keys import Keys
@@ -133,8 +134,7 @@ class Node:
         self.session = session or zenoh.open(opts.zenoh_config(identity or identity_of(role, rid)))
         self._declared: list = []
         self._events_pub = self.session.declare_publisher(self.keys.event(role, rid))
-        self.rejected = 0
-        self.rejected_by_key: dict[str, int] = {}
+        self.rejects = RejectCounts(self.keys.ns, MAX_REJECT_KEYS)
         self._lock = threading.Lock()
         self.sim_time = 0.0
         self.token = None
@@ -280,13 +280,18 @@ class Node:
         self._declared.append(sub)
         return sub
 
+    @property
+    def rejected(self) -> int:
+        return self.rejects.total
+
+    @property
+    def rejected_by_key(self) -> dict[str, int]:
+        return self.rejects.by_key
+
     def reject(self, key: str, reason: str) -> None:
         """Count a bad message; report the first few per key one by one (a flood stays cheap)."""
         with self._lock:
-            self.rejected += 1
-            if key not in self.rejected_by_key and len(self.rejected_by_key) >= MAX_REJECT_KEYS:
-                key = f"{self.keys.ns}/(other keys)"  # a flood of made-up keys stays bounded
-            n = self.rejected_by_key[key] = self.rejected_by_key.get(key, 0) + 1
+            key, n = self.rejects.add(key)
         if n <= REJECT_EVENTS_PER_KEY:
             more = " (further ones on this key are only counted)" if n == REJECT_EVENTS_PER_KEY else ""
             self.event("warning", "rejected_message",
@@ -295,7 +300,7 @@ class Node:
     def report_rejected(self) -> None:
         """One event with this process's rejected-message totals per key (called at the end)."""
         with self._lock:
-            counts = dict(self.rejected_by_key)
+            counts = dict(self.rejects.by_key)
         if counts:
             text = ", ".join(f"{k} {n}" for k, n in sorted(counts.items()))
             self.event("warning", "rejected_totals", f"{self.source} rejected {sum(counts.values())} "

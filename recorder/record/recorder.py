@@ -17,6 +17,7 @@ from platoon_sim.protocol.wire.messages import Control, Event, WorldSummary
 from platoon_sim.recorder.completeness import Completeness, missing_text
 from platoon_sim.recorder.formats.foxglove import DERIVED_FROM, FoxgloveDeriver, sim_ns
 from platoon_sim.recorder.formats.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
+from platoon_sim.protocol.runtime.rejects import RejectCounts
 from platoon_sim.recorder.channels import (LIVELINESS_SCHEMA, LIVELINESS_SUFFIX, PERMISSIVE_SCHEMA, REJECTED_SCHEMA,
                                            REJECTED_SUFFIX, channel_matcher, message_schema, schema_name)
 from platoon_sim.recorder.record.writer import RecordingWriter
@@ -72,8 +73,7 @@ class Recorder:
         self.limits: RunLimits | None = None
         self.completeness = Completeness(keys)
         self.sim_time = 0.0
-        self.rejected = 0
-        self.rejected_by_key: dict[str, int] = {}
+        self.rejects = RejectCounts(keys.ns, MAX_REJECT_KEYS)
         self.unknown_keys = 0
         self.skipped = 0
         self.world_summary: WorldSummary | None = None
@@ -241,13 +241,18 @@ class Recorder:
             self.unknown_keys += 1
         w.write(key, log_ns, wall_ns, data, "json", PERMISSIVE_SCHEMA)
 
+    @property
+    def rejected(self) -> int:
+        return self.rejects.total
+
+    @property
+    def rejected_by_key(self) -> dict[str, int]:
+        return self.rejects.by_key
+
     def _reject(self, key: str, reason: str, data: bytes, wall_ns: int) -> None:
         if not self.wanted(key):  # a bad message on a channel not asked for: not ours to count
             return
-        self.rejected += 1
-        counted = key if key in self.rejected_by_key or len(self.rejected_by_key) < MAX_REJECT_KEYS \
-            else f"{self.keys.ns}/(other keys)"
-        self.rejected_by_key[counted] = self.rejected_by_key.get(counted, 0) + 1
+        self.rejects.add(key)
         text = data[:MAX_REJECTED_PAYLOAD].decode("utf-8", errors="replace")
         if len(data) > MAX_REJECTED_PAYLOAD:
             text += f"... ({len(data)} bytes in all)"
@@ -298,8 +303,8 @@ class Recorder:
         if self._match is not None:
             report["topics"], report["exclude"] = self.topics, self.exclude
             report["filtered"] = self.filtered
-        report["rejected"] = self.rejected
-        report["rejected_by_key"] = dict(self.rejected_by_key)
+        report["rejected"] = self.rejects.total
+        report["rejected_by_key"] = dict(self.rejects.by_key)
         self.writer.add_metadata("completeness", {k: json.dumps(v) for k, v in report.items()})
         if report["missing_total"]:
             text = "recording is missing " + missing_text(report)
