@@ -53,8 +53,8 @@ def one_round(msgs, ns: str, limits, batch: int, compression: str, foxglove: boo
         rec.on_batch(b)
     writer.close()
     cpu = time.process_time() - cpu0
-    if rec.rejected:
-        raise SystemExit(f"{rec.rejected} message(s) rejected: {rec.rejected_by_key}")
+    if rec.rejects.total:
+        raise SystemExit(f"{rec.rejects.total} message(s) rejected: {rec.rejects.by_key}")
     return cpu, writer.message_count
 
 

@@ -71,8 +71,8 @@ def collect(plan, coord, launcher, interrupted: bool, console) -> RunOutcome:
             summary.robots[rid].failed = True
     if completeness and completeness.get("rejected_by_key"):
         coord.rejected.setdefault("recorder", completeness["rejected_by_key"])
-    if coord.node.rejected_by_key:  # the coordinator's own
-        coord.rejected["coordinator"] = dict(coord.node.rejected_by_key)
+    if coord.node.rejects.by_key:  # the coordinator's own
+        coord.rejected["coordinator"] = dict(coord.node.rejects.by_key)
     complete = coord.complete.is_set() and not interrupted and fault is None
     return RunOutcome(summary, complete, fault, completeness, crashed, interrupted)
 

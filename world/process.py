@@ -285,7 +285,7 @@ class WorldProcess:
         return WorldSummary(step=self.step, t=self.step * self.dt, steps=steps, complete=self.step >= steps,
                             mode=self.sc.sim.mode, deadline_misses=int(self.misses.sum()),
                             deadline_misses_by_robot=[int(v) for v in self.misses], published=dict(self.published),
-                            failed=sorted(self.failed), rejected=self.node.rejected)
+                            failed=sorted(self.failed), rejected=self.node.rejects.total)
 
     def run(self) -> int:
         if not self.wait_start():

@@ -280,14 +280,6 @@ class Node:
         self._declared.append(sub)
         return sub
 
-    @property
-    def rejected(self) -> int:
-        return self.rejects.total
-
-    @property
-    def rejected_by_key(self) -> dict[str, int]:
-        return self.rejects.by_key
-
     def reject(self, key: str, reason: str) -> None:
         """Count a bad message; report the first few per key one by one (a flood stays cheap)."""
         with self._lock:

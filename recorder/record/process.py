@@ -145,9 +145,9 @@ class RecorderProcess:
         report = {}
         try:
             report = rec.finish(self.node.source)
-            if rec.rejected:
-                keys = ", ".join(f"{k} ({n})" for k, n in sorted(rec.rejected_by_key.items()))
-                text = f"recorder rejected {rec.rejected} message(s): {keys}"
+            if rec.rejects.total:
+                keys = ", ".join(f"{k} ({n})" for k, n in sorted(rec.rejects.by_key.items()))
+                text = f"recorder rejected {rec.rejects.total} message(s): {keys}"
                 rec.write_event(self.node.source, "warning", "rejected_messages", text)
                 self.node.sim_time = rec.sim_time
                 self.node.event("warning", "rejected_messages", text)
@@ -294,8 +294,8 @@ def _say_end(proc: "RecorderProcess", out: Path, report: dict, log) -> None:
     log(f"recorder: {proc.writer.message_count} messages on {len(counts)} channels -> {files}")
     if rec.filtered:
         log(f"recorder: {rec.filtered} message(s) on channels not asked for (--topics/--exclude) left out")
-    if rec.rejected:
-        log(f"recorder: {rec.rejected} rejected message(s) on {rec.rejected_topic}", file=sys.stderr)
+    if rec.rejects.total:
+        log(f"recorder: {rec.rejects.total} rejected message(s) on {rec.rejected_topic}", file=sys.stderr)
     else:
         log("recorder: 0 rejected messages")
     if report.get("missing_total"):

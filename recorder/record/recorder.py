@@ -241,14 +241,6 @@ class Recorder:
             self.unknown_keys += 1
         w.write(key, log_ns, wall_ns, data, "json", PERMISSIVE_SCHEMA)
 
-    @property
-    def rejected(self) -> int:
-        return self.rejects.total
-
-    @property
-    def rejected_by_key(self) -> dict[str, int]:
-        return self.rejects.by_key
-
     def _reject(self, key: str, reason: str, data: bytes, wall_ns: int) -> None:
         if not self.wanted(key):  # a bad message on a channel not asked for: not ours to count
             return

@@ -143,7 +143,7 @@ def test_rejected_and_unknown_keys(tmp_path):
     rec.on_message("platoon/custom/raw", b"plain text")
     rec.on_message("platoon/config", b'{"name": "not a message"}')
     w.close()
-    assert rec.rejected == 5
+    assert rec.rejects.total == 5
     s = reader.summary(path)
     assert s.rejected_count == 5
     assert s.count("platoon/robot/1/pose") == 1
