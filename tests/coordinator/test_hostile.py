@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 
 from platoon_sim.protocol.runtime.options import BusOptions
 from tests.helpers.runs import Run, events, read_mcap, wait_for
+from tests.helpers.processes import alive
 
 pytestmark = pytest.mark.integration
 
@@ -178,18 +179,8 @@ def test_killing_the_coordinator_leaves_no_process_and_a_valid_file(tmp_path):
     run.proc.wait(10)
     t0 = time.monotonic()
 
-    def alive() -> list[int]:
-        out = []
-        for p in children:
-            try:
-                if open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0] != "Z":
-                    out.append(p)
-            except OSError:
-                pass
-        return out
-
-    gone = wait_for(lambda: not alive(), timeout=3.0)
-    assert gone, f"still alive {time.monotonic() - t0:.1f} s after the coordinator died: {alive()}"
+    gone = wait_for(lambda: not alive(children), timeout=3.0)
+    assert gone, f"still alive {time.monotonic() - t0:.1f} s after the coordinator died: {alive(children)}"
     with open(run.mcap, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()

@@ -12,20 +12,10 @@ import zenoh
 from platoon_sim.protocol.runtime.options import BusOptions
 
 from platoon_sim.recorder.read.reader import summary
+from tests.helpers.processes import alive
 from tests.helpers.runs import Run, wait_for
 
 pytestmark = pytest.mark.integration
-
-
-def _alive(pids: list[int]) -> list[int]:
-    out = []
-    for p in pids:
-        try:
-            if open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0] != "Z":
-                out.append(p)
-        except OSError:
-            pass
-    return out
 
 
 #: (children that must exist, seconds after that, whether the clock must have started)
@@ -47,11 +37,11 @@ def test_sigkill_of_the_coordinator_leaves_no_child(tmp_path, moment):
     try:
         run.proc.kill()
         run.proc.wait(10)
-        gone = wait_for(lambda: not _alive(children), timeout=12.0)
+        gone = wait_for(lambda: not alive(children), timeout=12.0)
     finally:
         token.undeclare()
         forger.close()
-    assert gone, f"still alive after the coordinator died ({moment}): {_alive(children)}"
+    assert gone, f"still alive after the coordinator died ({moment}): {alive(children)}"
     if run.mcap.exists():
         s = summary(run.mcap)
         assert not s.truncated, f"{moment}: the recorder left an unfinished file"

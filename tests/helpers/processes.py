@@ -55,3 +55,15 @@ def start_module(module: str, *args: str) -> subprocess.Popen:
 def run_module(module: str, *args: str, timeout: float = 15.0) -> subprocess.CompletedProcess:
     return subprocess.run([PYTHON, "-m", module, *args], cwd=ROOT, env=child_env(),
                           capture_output=True, text=True, timeout=timeout)
+
+
+def alive(pids) -> list[int]:
+    """The processes of `pids` still running (a zombie waiting for its parent does not count)."""
+    out = []
+    for p in pids:
+        try:
+            if open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0] != "Z":
+                out.append(p)
+        except OSError:
+            pass
+    return out
