@@ -120,8 +120,8 @@ class RunData:
         if not self.scenario_stored:
             return "controller unknown"
         mode = self.scenario.control.mode
-        if mode == "cacc":
-            return f"cacc, h {self.scenario.control.cacc.headway:g} s"
+        if mode in ("cacc", "cacc_speed"):
+            return f"{mode}, h {self.scenario.control.cacc.headway:g} s"
         return mode
 
     @property

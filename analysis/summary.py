@@ -90,7 +90,7 @@ class RunSummary:
 
     @classmethod
     def for_scenario(cls, sc) -> "RunSummary":
-        headway = sc.control.cacc.headway if sc.control.mode == "cacc" else 0.0
+        headway = sc.control.cacc.headway if sc.control.mode in ("cacc", "cacc_speed") else 0.0
         return cls(sc.robots.count, sc.sim.control_period, sc.robots.spacing, sc.robots.coordination_start,
                    headway=headway)
 

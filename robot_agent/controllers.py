@@ -11,9 +11,12 @@ same reference code.
 
 * `TrackController` ("track"): the paper's two loops, Eq. 7 and Eq. 8 (robot_agent.controller).
 * `OpenLoop` ("open_loop"): the paper's single-robot torque step.
-* `PloegCacc` ("cacc"): followers run Ploeg's CACC for their speed, as Plexe implements it,
-  and the paper's lateral law and inner loop for the rest; the leader, and a follower
-  without a fresh predecessor pose, track like "track".
+* `PloegCacc` ("cacc"): followers run Ploeg's CACC for their speed, feeding forward the
+  predecessor's commanded acceleration from its `state` (contract v3), and the paper's
+  lateral law and inner loop for the rest; the leader, and a follower without a fresh
+  predecessor state, track like "track".
+* `SpeedRateCacc` ("cacc_speed"): the same with the predecessor's acceleration taken from
+  its reported speed (no `a_cmd` needed); string stable only for larger h.
 
 docs/control.md says how to add one.
 """
@@ -23,7 +26,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from platoon_sim.protocol.wire.messages import Pose
+from platoon_sim.protocol.wire.messages import Pose, State
 from platoon_sim.protocol.scenario.spec import Scenario
 from platoon_sim.robot_agent.controller import InnerLoop, OuterLoop, split_torques
 from platoon_sim.robot_agent.limiter import Motion
@@ -40,7 +43,7 @@ class ControlInput:
     reference: Reference  # what to track (pose, feed-forward v_r, omega_r, source)
     odometry: OdometryState  # the robot's own idea of where it is and how fast it goes
     error: tuple[float, float, float]  # Eq. 5: (x_e, y_e, phi_e) in the robot frame
-    neighbour: Pose | None  # the neighbour's pose used this step (None: none, or missing)
+    neighbour: Pose | State | None  # the neighbour's pose (a State: with its a_cmd) this step (None: none, or missing)
     rebase: bool  # the reference changed source this step (a jump, not a motion)
 
 
@@ -148,23 +151,23 @@ class PloegCacc(TrackController):
 
         e  = d - (spacing + h v)                     (the reference sits at that gap: e = x_e)
         de = v_pred - v - h a
-        h du/dt = -u + kp e + kd de + a_pred          u: the desired acceleration
+        h du/dt = -u + kp e + kd de + u_pred          u: the desired acceleration
         v_d = integral of u
 
-    Plexe takes u_pred, the predecessor's own u, from its beacons; our wire carries the
-    neighbour's v only, so a_pred is its reported v differentiated through a low-pass
-    (`accel_filter`), and a the same of our own odometry v. The steering (omega_d of
-    Eq. 7b) and the inner loop (Eq. 8) are the paper's, with control.track's gains.
+    u_pred is the predecessor's own commanded acceleration (`State.a_cmd`, received with its
+    state of the step before), as in the paper; a is our odometry v differentiated through a
+    low-pass (`accel_filter`). The steering (omega_d of Eq. 7b) and the inner loop (Eq. 8)
+    are the paper's, with control.track's gains. docs/control.md derives when it is string stable.
     """
 
     name = "cacc"
 
     def __init__(self, scenario: Scenario, robot_id: int, governor: Governor | None = None):
         super().__init__(scenario, robot_id, governor)
-        c = scenario.control.cacc
+        c, p = scenario.control.cacc, self.params
         self.h, self.kp, self.kd = c.headway, c.kp, c.kd
-        self.a_pred = LowPassRate(c.accel_filter)
         self.a_own = LowPassRate(c.accel_filter)
+        self.a_limit = 20.0 * p.motor_peak_torque / (p.r * p.m_eff)  # 10 x what both motors at peak give
         self.u = 0.0
         self.v_cmd: float | None = None  # None: not following (tracking like "track")
         self._sat = (0, 0)
@@ -172,11 +175,14 @@ class PloegCacc(TrackController):
     def spacing(self, v: float) -> float:
         return self.scenario.robots.spacing + self.h * max(v, 0.0)
 
+    def u_pred(self, nb: Pose | State) -> float:
+        """The predecessor's commanded acceleration (bounded: a forged one moves us at most so much)."""
+        a = nb.a_cmd if isinstance(nb, State) else 0.0
+        return min(max(a, -self.a_limit), self.a_limit)
+
     def command(self, inp: ControlInput) -> tuple[float, float]:
         odo, nb = inp.odometry, inp.neighbour
         a_own = self.a_own.update(inp.t, odo.v)
-        if nb is not None:
-            self.a_pred.update(nb.t, nb.v)
         v_d, w_d = super().command(inp)
         following = self.robot_id != 1 and nb is not None and inp.reference.source == "neighbour"
         if not following:
@@ -186,7 +192,7 @@ class PloegCacc(TrackController):
             self.v_cmd, self.u = odo.v, 0.0
         e = inp.error[0]
         de = nb.v - odo.v - self.h * a_own
-        self.u += inp.dt / self.h * (-self.u + self.kp * e + self.kd * de + self.a_pred.value)
+        self.u += inp.dt / self.h * (-self.u + self.kp * e + self.kd * de + self.u_pred(nb))
         # conditional integration: not while a wheel is cut in the direction u pushes it
         push = (self.u > 0) - (self.u < 0)
         if not (push != 0 and push in self._sat):
@@ -198,7 +204,23 @@ class PloegCacc(TrackController):
         super().after_limit(sat_r, sat_l, dt)
 
 
-CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (TrackController, OpenLoop, PloegCacc)}
+class SpeedRateCacc(PloegCacc):
+    """Ploeg's CACC with u_pred taken from the predecessor's reported speed, differentiated
+    through the `accel_filter` low-pass, instead of its command: what works with a
+    predecessor that sends no `a_cmd` (contract v2, or another make). The filter's lag is
+    why it needs h >= ~0.6 s to be string stable (docs/control.md)."""
+
+    name = "cacc_speed"
+
+    def __init__(self, scenario: Scenario, robot_id: int, governor: Governor | None = None):
+        super().__init__(scenario, robot_id, governor)
+        self.a_pred = LowPassRate(scenario.control.cacc.accel_filter)
+
+    def u_pred(self, nb: Pose | State) -> float:
+        return self.a_pred.update(nb.t, nb.v)
+
+
+CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (TrackController, OpenLoop, PloegCacc, SpeedRateCacc)}
 
 
 def make_controller(scenario: Scenario, robot_id: int, governor: Governor | None = None) -> Controller:

@@ -228,9 +228,12 @@ class RobotCore:
             self._note_speed(t, self.reference.speed_scale)
         if sc.motor.model == "envelope":  # what the motors will deliver at the wheels' speed
             rate_r, rate_l = (odo.v + p.b * odo.omega) / p.r, (odo.v - p.b * odo.omega) / p.r
-            self.estimator.record_torque(t, p.motor_torque(lim.tau_r, rate_r), p.motor_torque(lim.tau_l, rate_l))
+            applied = (p.motor_torque(lim.tau_r, rate_r), p.motor_torque(lim.tau_l, rate_l))
         else:
-            self.estimator.record_torque(t, lim.tau_r, lim.tau_l)
+            applied = (lim.tau_r, lim.tau_l)
+        self.estimator.record_torque(t, *applied)
+        # the acceleration these torques give while the wheels roll (Eq. 11 inverted): State.a_cmd
+        a_cmd = (applied[0] + applied[1]) / (p.r * p.m_eff)
         self._source = ref.source
 
         out = StepOutput(
@@ -240,7 +243,7 @@ class RobotCore:
                         saturated_r=lim.saturated_r, saturated_l=lim.saturated_l,
                         encoder_r=counts[0], encoder_l=counts[1], x_e=x_e, y_e=y_e, phi_e=phi_e,
                         mu_estimate=self.mu_now, x_ref=ref.x, y_ref=ref.y, phi_ref=wrap_angle(ref.phi),
-                        neighbour_lost=lost),
+                        neighbour_lost=lost, a_cmd=a_cmd),
             reference=ref,
         )
         self.last = out

@@ -167,13 +167,13 @@ class CaccControl(_Section):
     headway: float = 0.5  # h: time gap on top of robots.spacing, gap = spacing + h v [s] (Plexe 0.5)
     kp: float = 0.2  # gain on the spacing error [1/s^2] (Plexe 0.2)
     kd: float = 0.7  # gain on its rate [1/s] (Plexe 0.7)
-    accel_filter: float = 0.1  # s, low-pass of the accelerations taken from reported speeds
+    accel_filter: float = 0.1  # s, low-pass of accelerations taken from speeds (own; cacc_speed: the predecessor's too)
 
     RANGES = {"headway": "(0, 100]", "kp": "[0, 10000]", "kd": "[0, 10000]", "accel_filter": "(0, 100]"}
 
 
 class Control(_Section):
-    mode: Literal["track", "open_loop", "cacc"] = "track"  # which controller (a section of its own below)
+    mode: Literal["track", "open_loop", "cacc", "cacc_speed"] = "track"  # which controller (a section of its own below)
     velocity_window: int = 4  # control steps over which encoder velocities are averaged
     neighbour_prediction: bool = True  # move the neighbour's step k-1 pose one period forward (False: the paper's raw pose)
     track: TrackControl = msgspec.field(default_factory=TrackControl)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from platoon_sim.protocol.wire import messages as m
 
 DEFAULT_NAMESPACE = "platoon"
-CONTRACT_VERSION = 2
+CONTRACT_VERSION = 3
 KB, MB = 1 << 10, 1 << 20
 CLOCK_EVERY = 10  # steps between the world's `sim/clock` messages (and the last step's)
 
@@ -27,7 +27,7 @@ class Channel:
     subscribers: str
     rate: str
     doc: str
-    versions: tuple[int, ...] = (1, 2)  # contract versions that use it
+    versions: tuple[int, ...] = (1, 2, 3)  # contract versions that use it
     max_bytes: int = 0  # the largest payload a subscriber decodes (0: no data channel)
 
     @property
@@ -58,7 +58,8 @@ CHANNELS: tuple[Channel, ...] = (
             "from the world.", max_bytes=64 * KB),
     Channel("robot/{id}/state", m.State, "robot {id}", "world, its ring follower, recorder",
             "every step it answers", "v2: the torque command (after the limiter), the encoder pose "
-            "estimate and the controller status in one message.", versions=(2,), max_bytes=4 * KB),
+            "estimate and the controller status in one message. v3 adds `a_cmd`, the acceleration the "
+            "controller commands, which a `cacc` follower feeds forward (Ploeg et al. 2011).", versions=(2, 3), max_bytes=4 * KB),
     Channel("robot/{id}/cmd", m.Cmd, "robot {id}", "world", "every step",
             "v1 only: torque command (now part of `state`).", versions=(1,), max_bytes=4 * KB),
     Channel("robot/{id}/pose", m.Pose, "robot {id}", "ring follower, recorder", "every step",
@@ -69,19 +70,19 @@ CHANNELS: tuple[Channel, ...] = (
             "every other robot, recorder", "a few per slide of its wheels",
             "v2, estimator.shared_map: where the robot measured the floor's friction while its wheels "
             "slid, and what it measured; the others add it to their friction map a few steps later "
-            "(robot_agent/friction_map.py).", versions=(2,), max_bytes=4 * KB),
+            "(robot_agent/friction_map.py).", versions=(2, 3), max_bytes=4 * KB),
     Channel("world/truth", m.Truth, "world", "recorder, tools", "every step and the final state",
             "The true state of every robot and wheel (forces, slip).", max_bytes=8 * MB),
     Channel("world/summary", m.WorldSummary, "world", "coordinator, recorder", "once, at the end",
             "v2: steps done, deadline misses, messages published per channel, failed robots.",
-            versions=(2,), max_bytes=MB),
+            versions=(2, 3), max_bytes=MB),
     Channel("camera/poses", m.CameraPoses, "world", "recorder, tools", "camera rate (30 Hz)",
             "Noisy overhead-camera poses of every robot. In v2 robots get their own fix in their "
             "sensors instead.", max_bytes=2 * MB),
     Channel("events/{role}/{id}", m.Event, "the process {role}/{id} (its own key only)", "coordinator, recorder",
             "rare", "Faults, failures, rejected input, start and end of the run. v2: one key per process, "
             "so the key says who speaks (and under `--secure` nobody can speak for another).",
-            versions=(2,), max_bytes=64 * KB),
+            versions=(2, 3), max_bytes=64 * KB),
     Channel("events", m.Event, "anyone", "coordinator, recorder", "rare",
             "v1 only: every process's events on one key (now `events/{role}/{id}`).", versions=(1,),
             max_bytes=64 * KB),

@@ -16,6 +16,7 @@ MAX_WHEEL_ANGLE = 1e8  # rad: ~1e7 wheel turns
 MAX_COUNTS = 1 << 48
 MAX_TEXT = 4096
 MAX_CAMERA_RATE = 1000  # Hz: no camera of a run gives more frames than this
+MAX_ACCEL = 100.0  # m/s^2: a commanded acceleration beyond 10 g is no robot's of this kind
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ class RunLimits:
                 or (None if abs(s.encoder_r) < MAX_COUNTS and abs(s.encoder_l) < MAX_COUNTS
                     else "encoder counts out of range")
                 or (None if 0 <= s.mu_estimate <= 10 else f"mu_estimate {s.mu_estimate:g} is not a friction coefficient")
+                or (None if abs(s.a_cmd) <= MAX_ACCEL else f"a_cmd {s.a_cmd:g} m/s^2 is beyond {MAX_ACCEL:g}")
                 or (None if 0 <= s.seq <= self.steps else f"seq {s.seq} is outside this run (a robot "
                     f"publishes at most one state per step, 0..{self.steps})"))
 

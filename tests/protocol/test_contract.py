@@ -20,6 +20,7 @@ from platoon_sim.analysis.run_data import load_run
 from tests.helpers.processes import ROOT, free_port, platoon_cmd, run_platoon
 
 V1_FILE = ROOT / "tests" / "data" / "v1-paper-platoon-1s.mcap"
+V2_FILE = ROOT / "tests" / "data" / "v2-paper-platoon-0.5s.mcap"  # written by the v2 code (before a_cmd)
 
 
 def test_contract_doc_is_generated_from_the_structs():
@@ -41,7 +42,7 @@ def test_every_key_a_keys_method_builds_is_a_registered_channel():
 
 def test_state_carries_exactly_the_v1_pose_status_and_cmd():
     fields = set(State.__struct_fields__)
-    assert set(Pose.__struct_fields__) | set(Status.__struct_fields__) | {"tau_r", "tau_l", "seq"} == fields
+    assert set(Pose.__struct_fields__) | set(Status.__struct_fields__) | {"tau_r", "tau_l", "seq", "a_cmd"} == fields
     payload = next(p for t, _, _, p in iter_messages(V1_FILE, "platoon/robot/2/status"))
     status = msgspec.json.decode(payload, type=Status)
     pose = Pose(step=status.step, t=status.t, x=1.0, y=2.0, phi=0.1, v=0.2, omega=0.0)
@@ -88,6 +89,30 @@ def test_v1_recording_still_opens_in_info_report_and_replay(tmp_path):
         sub.undeclare()
         session.close()
     assert len(got) >= 250, len(got)  # 300 poses in the file; a replay may start before the link is up
+
+
+def test_v2_recording_reads_as_v3_with_no_commanded_acceleration(tmp_path):
+    """v3 added `State.a_cmd` with a default: a real v2 file's states decode, a_cmd = 0."""
+    assert read_metadata(V2_FILE)["recording"]["contract_version"] == "2"
+    payloads = [p for _, _, _, p in iter_messages(V2_FILE, "platoon/robot/2/state")]
+    assert len(payloads) == 50 and b"a_cmd" not in payloads[10]
+    assert {msgspec.json.decode(p, type=State).a_cmd for p in payloads} == {0.0}
+    info = run_platoon("info", str(V2_FILE))
+    assert info.returncode == 0 and "contract v2" in info.stdout, info.stderr
+    run = load_run(V2_FILE)
+    assert len(run.robots[2].enc_t) == 50 and run.summary.robots[2].encoder is not None
+    report = run_platoon("report", str(V2_FILE), "--out", str(tmp_path / "plots"))
+    assert report.returncode == 0 and "final positions" in report.stdout, report.stderr
+
+
+def test_state_limits_refuse_an_absurd_commanded_acceleration():
+    from platoon_sim.protocol.wire.limits import RunLimits
+
+    lim = RunLimits(steps=100, dt=0.01, robots=3, peak_torque=0.13)
+    payload = next(p for _, _, _, p in iter_messages(V2_FILE, "platoon/robot/2/state"))
+    state = msgspec.json.decode(payload, type=State)
+    assert lim.check(msgspec.structs.replace(state, a_cmd=2.5)) is None
+    assert "a_cmd" in lim.check(msgspec.structs.replace(state, a_cmd=1e6))
 
 
 @pytest.mark.integration

@@ -10,10 +10,10 @@ import pytest
 from platoon_sim.coordinator.cli import main
 from platoon_sim.coordinator.inprocess import run_inprocess
 from platoon_sim.coordinator.scenarios import load_scenario
-from platoon_sim.protocol.wire.messages import Pose
+from platoon_sim.protocol.wire.messages import Pose, State
 from platoon_sim.protocol.scenario.spec import from_dict
-from platoon_sim.robot_agent.controllers import (CONTROLLERS, ControlInput, Controller, OpenLoop, PloegCacc, TrackController,
-                                     make_controller)
+from platoon_sim.robot_agent.controllers import (CONTROLLERS, ControlInput, Controller, OpenLoop, PloegCacc,
+                                                 SpeedRateCacc, TrackController, make_controller)
 from platoon_sim.robot_agent.core import RobotCore
 from platoon_sim.robot_agent.odometry import OdometryState
 from platoon_sim.robot_agent.reference import Reference
@@ -21,8 +21,9 @@ from tests.helpers.runs import Recorded, Run
 
 
 def test_control_mode_picks_the_controller():
-    assert set(CONTROLLERS) == {"track", "open_loop", "cacc"}
-    for mode, kind in (("track", TrackController), ("open_loop", OpenLoop), ("cacc", PloegCacc)):
+    assert set(CONTROLLERS) == {"track", "open_loop", "cacc", "cacc_speed"}
+    for mode, kind in (("track", TrackController), ("open_loop", OpenLoop), ("cacc", PloegCacc),
+                       ("cacc_speed", SpeedRateCacc)):
         sc = from_dict({"control": {"mode": mode}})
         assert type(make_controller(sc, 2)) is kind
         assert type(RobotCore(sc, 2).controller) is kind
@@ -42,10 +43,14 @@ def test_unknown_controller_section_key_is_an_error_naming_it():
         from_dict({"control": {"mode": "pid"}})
 
 
-def _input(t, error, v, nb_v, source="neighbour", dt=0.01):
+def _input(t, error, v, nb_v, source="neighbour", dt=0.01, a_cmd=None):
     odo = OdometryState(t, 0.0, 0.0, 0.0, v, 0.0)
     ref = Reference(0.0, 0.0, 0.0, nb_v, 0.0, source)
     nb = Pose(step=int(round(t / dt)), t=t, x=1.0, y=0.0, phi=0.0, v=nb_v, omega=0.0)
+    if a_cmd is not None:  # a v3 state: the pose with the predecessor's commanded acceleration
+        nb = State(step=nb.step, t=t, tau_r=0.0, tau_l=0.0, x=1.0, y=0.0, phi=0.0, v=nb_v, omega=0.0,
+                   tau_r_raw=0.0, tau_l_raw=0.0, tau_limit=0.1, saturated_r=False, saturated_l=False,
+                   encoder_r=0, encoder_l=0, x_e=0.0, y_e=0.0, phi_e=0.0, mu_estimate=0.24, a_cmd=a_cmd)
     return ControlInput(t=t, dt=dt, reference=ref, odometry=odo, error=error, neighbour=nb, rebase=False)
 
 
@@ -66,6 +71,37 @@ def test_ploeg_update_is_the_papers_equation():
         _input(0.0, (e, 0.0, 0.0), 0.2, 0.2))
     c.command(_input(4.0, (e, 0.0, 0.0), 0.2, 0.2, source="extrapolated"))
     assert c.v_cmd is None
+
+
+def test_cacc_feeds_the_received_command_forward():
+    """u_pred is the predecessor's a_cmd (Ploeg): with no error u follows it through 1/(1 + h s);
+    a predecessor that sends none (a Pose, v2) feeds nothing; cacc_speed ignores it."""
+    sc = from_dict({"control": {"mode": "cacc", "cacc": {"headway": 0.5}}})
+    c, pose_only, speed = PloegCacc(sc, 2), PloegCacc(sc, 2), SpeedRateCacc(sc, 2)
+    for k in range(300):
+        c.command(_input(k * 0.01, (0.0, 0.0, 0.0), 0.2, 0.2, a_cmd=0.3))
+        pose_only.command(_input(k * 0.01, (0.0, 0.0, 0.0), 0.2, 0.2))
+        speed.command(_input(k * 0.01, (0.0, 0.0, 0.0), 0.2, 0.2, a_cmd=0.3))
+    assert c.u == pytest.approx(0.3, rel=0.01) and pose_only.u == 0.0 and speed.u == pytest.approx(0.0, abs=1e-9)
+    assert c.u_pred(_input(0.0, (0, 0, 0), 0, 0, a_cmd=1e9).neighbour) == pytest.approx(c.a_limit)
+
+
+def test_state_carries_the_acceleration_its_torques_give():
+    """a_cmd is what the commanded torques, as the motors deliver them, give a rolling robot."""
+    from platoon_sim.protocol.wire.messages import Sensors
+
+    for motor in ("ideal", "envelope"):
+        sc = load_scenario("paper-platoon", ["sim.duration=1.0", f'motor.model="{motor}"'])
+        core, p = RobotCore(sc, 1), sc.params
+        states = [core.step(Sensors(step=k, t=k * 0.01, wheel_angle_r=0.0, wheel_angle_l=0.0), None).state
+                  for k in range(30)]
+        a = np.array([s.a_cmd for s in states])
+        given = np.array([s.tau_r + s.tau_l for s in states]) / (p.r * p.m_eff)
+        assert a.max() > 1.0  # the profile's ramp: 0.45 m/s in 0.2 s
+        if motor == "ideal":
+            assert a == pytest.approx(given)
+        else:  # the robot does not move here, so the envelope gives the stall torque: the same
+            assert a == pytest.approx(given, rel=1e-6)
 
 
 def test_cacc_chain_settles_on_the_time_gap():
