@@ -1,0 +1,61 @@
+"""Where the shared friction map protects the tail: `spill-shared` with its spill moved.
+
+In-process runs of `spill-shared` (estimator.shared_map) with the mu = 0.12 patch at four
+positions (the bundled 1.2-2.6 m among them) x seeds 1-6. Per position and robot: the
+time it slid (min-max over the seeds), its slide episodes (gaps under 0.1 s merged), and
+where along x the slides happened. Prints a markdown table (docs/results.md, "A spill the
+limit does not know about").  Rerun:  .venv/bin/python docs/make_spill_sweep.py  (~30 s)
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from platoon_sim.coordinator.inprocess import run_inprocess
+from platoon_sim.coordinator.scenarios import load_scenario
+
+POSITIONS = ((1.2, 2.6), (0.8, 2.2), (1.6, 3.0), (2.0, 3.4))
+SEEDS = range(1, 7)
+MERGE = 10  # steps: slides closer than this are one episode
+
+
+def episodes(sliding: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) step of each slide episode of one robot."""
+    steps = np.flatnonzero(sliding)
+    out: list[tuple[int, int]] = []
+    for k in steps:
+        if out and k - out[-1][1] <= MERGE:
+            out[-1] = (out[-1][0], k)
+        else:
+            out.append((k, k))
+    return out
+
+
+def run(x_min: float, x_max: float, seed: int) -> list[dict]:
+    patch = f"surface.patches=[{{x_min={x_min},x_max={x_max},mu_s=0.12,mu_k=0.12}}]"
+    res = run_inprocess(load_scenario("spill-shared", [patch], seed=seed))
+    slipping = res.trace["slipping"].reshape(len(res.trace["t"]), res.summary.n, -1).any(axis=2)
+    x = res.trace["truth_pose"][:, :, 0]
+    dt = res.summary.dt
+    rows = []
+    for i in range(res.summary.n):
+        eps = episodes(slipping[:, i])
+        rows.append({"slide": float(slipping[:, i].sum() * dt), "episodes": len(eps),
+                     "where": [(float(x[a, i]), float(x[b, i])) for a, b in eps]})
+    return rows
+
+
+def main() -> None:
+    print("| spill x [m] | robot | slid [s], seeds 1-6 | episodes | where it slid, x [m] (seed 1) |")
+    print("| --- | --- | --- | --- | --- |")
+    for x_min, x_max in POSITIONS:
+        per_seed = [run(x_min, x_max, seed) for seed in SEEDS]
+        for i in range(len(per_seed[0])):
+            slides = [r[i]["slide"] for r in per_seed]
+            eps = [r[i]["episodes"] for r in per_seed]
+            where = ", ".join(f"{a:.2f}-{b:.2f}" for a, b in per_seed[0][i]["where"]) or "-"
+            print(f"| {x_min}-{x_max} | {i + 1} | {min(slides):.2f}-{max(slides):.2f} | "
+                  f"{min(eps)}-{max(eps)} | {where} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
