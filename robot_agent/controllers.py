@@ -154,8 +154,9 @@ class PloegCacc(TrackController):
         h du/dt = -u + kp e + kd de + u_pred          u: the desired acceleration
         v_d = integral of u
 
-    u_pred is the predecessor's own commanded acceleration (`State.a_cmd`, received with its
-    state of the step before), as in the paper; a is our odometry v differentiated through a
+    u_pred is the predecessor's commanded acceleration (`State.a_cmd`: what its torques give
+    it rolling, so its sum is the speed it will gain), received with its state of the step
+    before, as in the paper; a is our odometry v differentiated through a
     low-pass (`accel_filter`). The steering (omega_d of Eq. 7b) and the inner loop (Eq. 8)
     are the paper's, with control.track's gains. docs/control.md derives when it is string stable.
     """

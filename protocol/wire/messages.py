@@ -158,7 +158,7 @@ class State(Message):
     phi_ref: float = 0.0
     neighbour_lost: bool = False
     seq: int = 0  # count of states this robot published before this one (a gap = a lost message)
-    a_cmd: float = 0.0  # v3: commanded acceleration [m/s^2] (control.mode cacc feeds it forward; 0 in v2 files)
+    a_cmd: float = 0.0  # v3: acceleration its torques give rolling [m/s^2] (cacc feeds it forward; 0 in v2 files)
 
     @classmethod
     def from_parts(cls, cmd: "Cmd", pose: "Pose", status: "Status", seq: int = 0) -> "State":

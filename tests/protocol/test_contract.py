@@ -74,12 +74,18 @@ def test_v1_recording_still_opens_in_info_report_and_replay(tmp_path):
     assert "final positions" in report.stdout and list((tmp_path / "plots").glob("*.png"))
 
     # replay: an outside subscriber gets the v1 channels back on the bus
+    got = _replayed(V1_FILE, "robot/*/pose")
+    assert len(got) >= 250, len(got)  # 300 poses in the file; a replay may start before the link is up
+
+
+def _replayed(path, pattern: str) -> list[str]:
+    """Keys an outside subscriber to `pattern` gets while `platoon replay` plays `path`."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     got: list[str] = []
     session = zenoh.open(BusOptions(listen=[ep]).zenoh_config())
-    sub = session.declare_subscriber("v1replay/robot/*/pose", lambda s: got.append(str(s.key_expr)))
+    sub = session.declare_subscriber(f"oldreplay/{pattern}", lambda s: got.append(str(s.key_expr)))
     try:
-        proc = subprocess.Popen(platoon_cmd("replay", str(V1_FILE), "--connect", ep, "--namespace", "v1replay",
+        proc = subprocess.Popen(platoon_cmd("replay", str(path), "--connect", ep, "--namespace", "oldreplay",
                                             "--rate", "20"), cwd=ROOT, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
         _, err = proc.communicate(timeout=60)
@@ -88,7 +94,7 @@ def test_v1_recording_still_opens_in_info_report_and_replay(tmp_path):
     finally:
         sub.undeclare()
         session.close()
-    assert len(got) >= 250, len(got)  # 300 poses in the file; a replay may start before the link is up
+    return got
 
 
 def test_v2_recording_reads_as_v3_with_no_commanded_acceleration(tmp_path):
@@ -103,6 +109,7 @@ def test_v2_recording_reads_as_v3_with_no_commanded_acceleration(tmp_path):
     assert len(run.robots[2].enc_t) == 50 and run.summary.robots[2].encoder is not None
     report = run_platoon("report", str(V2_FILE), "--out", str(tmp_path / "plots"))
     assert report.returncode == 0 and "final positions" in report.stdout, report.stderr
+    assert len(_replayed(V2_FILE, "robot/*/state")) >= 120  # 150 states in the file
 
 
 def test_state_limits_refuse_an_absurd_commanded_acceleration():
