@@ -138,11 +138,14 @@ class RobotResult:
 
     @classmethod
     def from_row(cls, row: dict) -> "RobotResult":
-        nan = math.nan
-        return cls(id=row["id"], encoder=(row["encoder_x"], row["encoder_y"]), camera=(row["camera_x"], row["camera_y"]),
-                   truth=(row["truth_x"], row["truth_y"]), encoder_minus_camera=row["encoder_minus_camera"],
-                   spacing_rms=row.get("spacing_rms", nan), spacing_max=row.get("spacing_max", nan),
-                   slip_time=row["slip_time"], max_slip_speed=row["max_slip_speed"], failed=row["failed"], row=row)
+        def num(key: str) -> float:  # `--json` writes null for a missing number: NaN here
+            value = row.get(key)
+            return math.nan if value is None else value
+
+        return cls(id=row["id"], encoder=(num("encoder_x"), num("encoder_y")), camera=(num("camera_x"), num("camera_y")),
+                   truth=(num("truth_x"), num("truth_y")), encoder_minus_camera=num("encoder_minus_camera"),
+                   spacing_rms=num("spacing_rms"), spacing_max=num("spacing_max"),
+                   slip_time=num("slip_time"), max_slip_speed=num("max_slip_speed"), failed=row["failed"], row=row)
 
 
 @dataclass

@@ -1,10 +1,10 @@
 """`platoon params`: the robot parameters and everything derived from them."""
 from __future__ import annotations
 
-import json
 
 import msgspec
 
+from platoon_sim.protocol import jsonout
 from platoon_sim.protocol.scenario.params import derived
 from platoon_sim.protocol.scenario.spec import apply_overrides, from_dict
 from platoon_sim.protocol.runtime.argtypes import add_set_argument
@@ -25,7 +25,7 @@ def run(args) -> int:
     params = scenario.params
     d = derived(params, scenario.limiter.mu_nominal, scenario.limiter.safety)
     if args.json:
-        print(json.dumps({"params": msgspec.to_builtins(params), "derived": d}, indent=2))
+        print(jsonout.dumps({"params": msgspec.to_builtins(params), "derived": d}, indent=2))
         return 0
     from rich.console import Console
     from rich.table import Table

@@ -9,7 +9,6 @@ spacing errors and slip statistics. Exit status 0 when every component finished,
 """
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import sys
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import zenoh
 
+from platoon_sim.protocol import jsonout
 from platoon_sim.protocol.runtime.argtypes import add_set_argument, folder, out_file
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.scenario import spec as scenario_mod
@@ -565,7 +565,7 @@ def _finish(args, sc, coord, launcher, record, record_path, interrupted, console
     if coord.node.rejected_by_key:  # the coordinator's own
         coord.rejected["coordinator"] = dict(coord.node.rejected_by_key)
     if args.json:
-        print(json.dumps({"scenario": sc.name, "contract_version": CONTRACT_VERSION,
+        print(jsonout.dumps({"scenario": sc.name, "contract_version": CONTRACT_VERSION,
                           "complete": coord.complete.is_set() and not interrupted and fault is None,
                           "recording_fault": fault,
                           "steps": coord.step, "run_wall_s": coord.run_wall_s, "run_cpu_s": coord.run_cpu_s,

@@ -1,8 +1,8 @@
 """`platoon schema [KEY]`: the wire contract's channels and each message's JSON Schema."""
 from __future__ import annotations
 
-import json
 
+from platoon_sim.protocol import jsonout
 from platoon_sim.protocol.errors import UserError
 from platoon_sim.protocol.wire.contract import DOC, find, message_schema, write_doc
 from platoon_sim.protocol.wire.keys import CHANNELS, CONTRACT_VERSION
@@ -38,7 +38,7 @@ def run(args) -> int:
                         + ", ".join(c.pattern for c in CHANNELS))
     sch = message_schema(ch)
     if sch is None:
-        print(json.dumps({"key": ch.pattern, "doc": ch.doc, "schema": None}, indent=2))
+        print(jsonout.dumps({"key": ch.pattern, "doc": ch.doc, "schema": None}, indent=2))
     else:
-        print(json.dumps(sch, indent=2, sort_keys=True))
+        print(jsonout.dumps(sch, indent=2, sort_keys=True))
     return 0

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import signal
 import sys
 from pathlib import Path
 
+from platoon_sim.protocol import jsonout
 from platoon_sim.protocol.runtime.argtypes import add_set_argument, bounded, folder
 
 WORKERS = bounded(int, 1, 100000, "a number of workers")
@@ -90,7 +90,7 @@ def _show(study, args) -> None:
         write_plots(study.out)
     if args.json:
         for r in study.runs:
-            print(json.dumps({"set": r.run.overrides, **typed([study.rows[r.run.index]])[0]}))
+            print(jsonout.dumps({"set": r.run.overrides, **typed([study.rows[r.run.index]])[0]}))
         return
     if not study.spec.seeds and not study.spec.draws:
         print_grid(study)

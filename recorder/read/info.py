@@ -16,6 +16,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from platoon_sim.protocol import jsonout
 from platoon_sim.recorder.read import integrity as integrity_mod
 from platoon_sim.recorder.completeness import contract_version, from_metadata, missing_text
 from platoon_sim.recorder.read.integrity import Integrity
@@ -191,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
         if not isinstance(scenario, dict):
             scenario = {"name": "(unreadable scenario metadata)"}
     if getattr(args, "json", False):
-        print(json.dumps(describe(s, scenario, integ), indent=2))
+        print(jsonout.dumps(describe(s, scenario, integ), indent=2))
     else:
         console = Console()
         if not console.is_terminal:

@@ -100,7 +100,8 @@ class Recorded:
         code, result, err = run.wait(timeout=240)
         assert code == 0, err
         self.result = result
-        self.robots = {r["id"]: r for r in result["robots"]}
+        # `--json` writes null for a missing number (the leader's spacing): NaN here, as numbers
+        self.robots = {r["id"]: {k: np.nan if v is None else v for k, v in r.items()} for r in result["robots"]}
         topics = read_mcap(run.mcap)
         ns = run.namespace
         truth = [json.loads(p) for _, _, p in topics[f"{ns}/world/truth"]]
