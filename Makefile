@@ -5,6 +5,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 RUNS := runs
+# `make run PORT=7500`: the runs listen there (default: 7447, or a free port if 7447 is taken)
+PORT ?=
+LISTEN := $(if $(PORT),--listen tcp/127.0.0.1:$(PORT))
 
 .PHONY: run test bench setup clean
 
@@ -17,8 +20,8 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/platoon run paper-platoon --record $(RUNS)/paper-platoon.mcap
-	$(BIN)/platoon run paper-platoon-unlimited --record $(RUNS)/paper-platoon-unlimited.mcap
+	$(BIN)/platoon run paper-platoon $(LISTEN) --record $(RUNS)/paper-platoon.mcap --overwrite
+	$(BIN)/platoon run paper-platoon-unlimited $(LISTEN) --record $(RUNS)/paper-platoon-unlimited.mcap --overwrite
 	$(BIN)/platoon compare $(RUNS)/paper-platoon.mcap $(RUNS)/paper-platoon-unlimited.mcap
 	$(BIN)/platoon report $(RUNS)/paper-platoon.mcap --out $(RUNS)/paper-platoon-report
 	@echo "recordings: $(RUNS)/paper-platoon.mcap, $(RUNS)/paper-platoon-unlimited.mcap"

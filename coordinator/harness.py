@@ -79,7 +79,7 @@ def run_command(scenario: str, endpoint: str, namespace: str, recording: Path, l
     """The `platoon run` command line of a test run (quiet, results as JSON on stdout)."""
     args = [sys.executable, "-m", "platoon_sim.coordinator.cli", "run", scenario, "--listen", endpoint,
             "--namespace", namespace, "--record", str(recording), "--log-dir", str(log_dir),
-            "--quiet", "--json", *set_args(sets)]
+            "--quiet", "--json", "--overwrite", *set_args(sets)]
     if seed is not None:
         args += ["--seed", str(seed)]
     for rid in external:

@@ -61,6 +61,7 @@ def add_arguments(p) -> None:
     p.add_argument("--record", default=None, metavar="FILE", type=out_file,
                    help="MCAP file to record to (default runs/<scenario>.mcap under the current directory)")
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
+    p.add_argument("--overwrite", action="store_true", help="replace the --record FILE if it exists (else refused)")
     p.add_argument("--foxglove", type=_foxglove_address, default=None, metavar="[HOST:]PORT",
                    help="serve the run live to Foxglove (WebSocket) on HOST:PORT, from the recorder "
                         "(host default 127.0.0.1); needs the recorder, so not with --no-record or --attach")
@@ -375,6 +376,7 @@ def run(args) -> int:
     from platoon_sim.coordinator.launcher import Launcher
     from platoon_sim.coordinator.scenarios import load_scenario
     from platoon_sim.coordinator import hosts as hosts_mod
+    from platoon_sim.coordinator import outputs
 
     console = Console(stderr=True, width=None if sys.stderr.isatty() else 140)
     overrides = list(args.overrides)
@@ -397,8 +399,13 @@ def run(args) -> int:
         if why:
             raise UserError(why)
     opts = BusOptions.from_args(args)
-    if not args.attach and not opts.listen:
-        opts.listen = [DEFAULT_ENDPOINT]
+    if sc.recorder.enabled and not args.attach:
+        outputs.check_record_path(args.record, args.overwrite)
+    if not args.attach and not opts.listen:  # none asked for: 7447, or a free port if it is taken
+        listen, note = outputs.default_listen(DEFAULT_ENDPOINT)
+        opts.listen = [listen]
+        if note:
+            console.print(note, highlight=False)
     if not args.attach and (args.hub or sc.robots.count >= HUB_FROM):
         opts.mode = "router"  # a full mesh of N peers is N^2/2 links: from HUB_FROM robots on, one hub
     labels = () if args.attach else hosts_mod.labels(sc.robots.count, per_process, external)
