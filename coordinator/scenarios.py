@@ -6,6 +6,7 @@ from importlib import resources
 from pathlib import Path
 
 from platoon_sim.protocol.scenario.spec import Scenario, ScenarioError, load
+from platoon_sim.protocol.scenario.suggest import did_you_mean
 
 
 def bundled() -> dict[str, Path]:
@@ -24,12 +25,15 @@ def resolve(name_or_path: str) -> Path:
     known = bundled()
     if name_or_path in known:
         return known[name_or_path]
-    raise ScenarioError(f"no scenario named `{name_or_path}`; bundled: {', '.join(known) or 'none'} "
+    raise ScenarioError(f"no scenario named `{name_or_path}`; {did_you_mean(name_or_path, known)}"
+                        f"bundled: {', '.join(known) or 'none'} "
                         "(or give a path to a .toml file)")
 
 
 def load_scenario(name_or_path: str, overrides=(), seed: int | None = None) -> Scenario:
-    return load(resolve(name_or_path), overrides, seed)
+    path = resolve(name_or_path)
+    bundled_name = name_or_path if path == bundled().get(name_or_path) else None
+    return load(path, overrides, seed, source=f"scenario `{bundled_name}` (bundled)" if bundled_name else None)
 
 
 def add_arguments(p) -> None:

@@ -13,6 +13,7 @@ from typing import Any, ClassVar, Literal
 import msgspec
 
 from platoon_sim.protocol.scenario import ranges
+from platoon_sim.protocol.scenario.suggest import all_keys, did_you_mean
 from platoon_sim.protocol.scenario.params import RobotParams
 from platoon_sim.protocol.errors import PlatoonError
 from platoon_sim.protocol.files import NotARegularFile, read_bounded
@@ -337,7 +338,7 @@ def _check_keys(data: dict, path: list[str]) -> None:
         dotted = ".".join(path + [key])
         if key not in valid:
             where = f"[{'.'.join(path)}]" if path else "the top level"
-            raise ScenarioError(f"unknown key `{dotted}`; valid keys in {where}: {', '.join(valid)}")
+            raise ScenarioError(f"unknown key `{dotted}`; {did_you_mean(key, valid)}valid keys in {where}: {', '.join(valid)}")
         if isinstance(value, dict):
             _check_keys(value, path + [key])
 
@@ -384,12 +385,12 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
         if parent is None:
             head = path[0]
             raise ScenarioError(
-                f"unknown key `{key}`: `{'.'.join(path[:-1]) or head}` is not a section; "
+                f"unknown key `{key}`: `{'.'.join(path[:-1]) or head}` is not a section; {did_you_mean(key, all_keys(Scenario))}"
                 f"sections: {', '.join(n for n in _field_names(Scenario) if _struct_for([n]))}")
         if path[-1] not in _field_names(parent):
             raise ScenarioError(
-                f"unknown key `{key}`; valid keys in [{'.'.join(path[:-1])}]: {', '.join(_field_names(parent))}"
-                if len(path) > 1 else f"unknown key `{key}`; valid keys: {', '.join(_field_names(parent))}")
+                f"unknown key `{key}`; {did_you_mean(key, all_keys(Scenario))}valid keys"
+                + (f" in [{'.'.join(path[:-1])}]" if len(path) > 1 else "") + f": {', '.join(_field_names(parent))}")
         node = data
         for part in path[:-1]:
             node = node.setdefault(part, {})
@@ -397,8 +398,8 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     return data
 
 
-def load(path: str | Path, overrides: list[str] = (), seed: int | None = None) -> Scenario:
-    """Read, override and validate a scenario file."""
+def load(path: str | Path, overrides: list[str] = (), seed: int | None = None, source: str | None = None) -> Scenario:
+    """Read, override and validate a scenario file; `source` names it in errors (default: its path)."""
     path = Path(path)
     try:
         data = tomllib.loads(read_bounded(path, 1 << 20).decode("utf-8"))
@@ -417,7 +418,7 @@ def load(path: str | Path, overrides: list[str] = (), seed: int | None = None) -
     data = apply_overrides(data, list(overrides))
     if seed is not None:
         data.setdefault("sim", {})["seed"] = seed
-    return from_dict(data, str(path))
+    return from_dict(data, source or str(path))
 
 
 def to_json(scenario: Scenario) -> bytes:
