@@ -7,15 +7,19 @@ import pytest
 
 from platoon_sim.protocol.scenario.spec import Scenario
 from platoon_sim.protocol.scenario.suggest import all_keys, did_you_mean
-from tests.helpers.processes import run_platoon
+from platoon_sim.coordinator.cli import main
 
 
-def _one_error_line(*args: str) -> str:
-    p = run_platoon(*args, timeout=30)
-    assert p.returncode == 2, p.stderr
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
-    return lines[0]
+@pytest.fixture
+def _one_error_line(capsys):
+    """`platoon ARGS` (the CLI's own entry point, in this process): exit 2 and its one line."""
+    def call(*args: str) -> str:
+        assert main(list(args)) == 2
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1, err
+        return lines[0]
+    return call
 
 
 @pytest.mark.parametrize("args, fix", [
@@ -24,11 +28,11 @@ def _one_error_line(*args: str) -> str:
     (("run", "paper-platoon", "--set", "safety=0.8"), "did you mean `limiter.safety`"),
     (("params", "--set", "limitr.safety=0.8"), "did you mean `limiter.safety`"),
 ])
-def test_a_misspelling_gets_did_you_mean(args, fix):
+def test_a_misspelling_gets_did_you_mean(_one_error_line, args, fix):
     assert fix in _one_error_line(*args)
 
 
-def test_a_range_error_names_the_bundled_scenario_not_its_path():
+def test_a_range_error_names_the_bundled_scenario_not_its_path(_one_error_line):
     line = _one_error_line("run", "paper-platoon", "--set", "limiter.safety=5", "--no-record")
     assert "scenario `paper-platoon`" in line and "`limiter.safety` must be in" in line, line
     assert ".toml" not in line and "site-packages" not in line, line
