@@ -39,6 +39,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("platoon_sim.coordinator.study.cli", "a study: in-process runs over a grid, seeds and random draws, on Dask"),
     "world": ("platoon_sim.world.process", "the world process (true dynamics and camera); started by `run`"),
     "robot": ("platoon_sim.robot_agent.process", "one robot's process (encoders, odometry, controller, limiter)"),
+    "example-robot": ("platoon_sim.coordinator.example_robot", "the example robot on zenoh and json only, to take a robot's place (--source prints it)"),
     "robot-host": ("platoon_sim.robot_agent.host", "several robots in one process, each with its own keys (docs/runtime.md)"),
     "record": ("platoon_sim.recorder.record.process", "record everything on the bus to an MCAP file"),
     "replay": ("platoon_sim.recorder.replay.command", "republish a recording on zenoh with its original timing"),

@@ -10,7 +10,7 @@ from __future__ import annotations
 from platoon_sim.protocol.errors import UserError
 
 EXTERNAL_STARTUP_TIMEOUT = 600.0  # s: time for someone to start their robot by hand
-EXAMPLE = "examples/simple_robot.py"
+EXAMPLE = "platoon example-robot"  # shipped in the package: works after a pip install
 
 
 def check(ids: list[int], count: int, attach: bool) -> list[int]:
@@ -33,7 +33,8 @@ def instructions(ids: list[int], connect: list[str], namespace: str, timeout: fl
     lines = []
     for rid in ids:
         lines += [f"[bold]waiting for external robot {rid}[/] (this run does not start it); start it, e.g. with",
-                  f"    python {EXAMPLE} --connect {endpoint} --id {rid} --namespace {namespace}",
+                  f"    {EXAMPLE} --connect {endpoint} --id {rid} --namespace {namespace}",
+                  f"  (the example robot, zenoh and json only; `{EXAMPLE} --source` prints it to copy)",
                   "  or, this project's own robot:",
                   f"    platoon robot --id {rid} --connect {endpoint} --namespace {namespace}"]
     tokens = ", ".join(f"{namespace}/ready/robot/{rid}" for rid in ids)

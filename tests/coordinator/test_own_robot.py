@@ -17,7 +17,8 @@ from tests.helpers.processes import ROOT, run_platoon, wait_for
 from tests.helpers.runs import read_mcap
 
 pytestmark = pytest.mark.integration
-EXAMPLE = ROOT / "examples" / "simple_robot.py"
+EXAMPLE = ROOT / "examples" / "simple_robot.py"  # a checkout's way to start the packaged example
+SOURCE = ROOT / "coordinator" / "example_robot.py"  # its code, shipped as `platoon example-robot`
 EXAMPLE_CMD = [sys.executable, str(EXAMPLE), "--connect", "{connect}", "--id", "{id}", "--namespace", "{namespace}"]
 
 
@@ -26,7 +27,7 @@ def _states(recording, ns: str, rid: int) -> list[dict]:
 
 
 def test_the_example_imports_nothing_of_this_project():
-    imports = re.findall(r"^\s*(?:import|from)\s+([\w.]+)", EXAMPLE.read_text(), re.M)
+    imports = re.findall(r"^\s*(?:import|from)\s+([\w.]+)", SOURCE.read_text(), re.M)
     ours = {"protocol", "world", "robot_agent", "coordinator", "recorder"}
     assert "zenoh" in imports and "json" in imports
     assert not ours & {name.split(".")[0] for name in imports}, imports
@@ -49,7 +50,7 @@ def test_run_waits_for_the_external_robot_and_says_how_to_start_it(tmp_path):
     try:
         run = harness.start("paper-platoon", set={"sim.duration": 2.0}, args=["--external-robot", "2"])
         stderr = tmp_path / "run1.stderr"
-        said = wait_for(lambda: "examples/simple_robot.py" in stderr.read_text() and stderr.read_text(), 30)
+        said = wait_for(lambda: "platoon example-robot --connect" in stderr.read_text() and stderr.read_text(), 30)
         assert said, stderr.read_text()
         assert f"waiting for external robot 2" in said
         assert f"{run.namespace}/ready/robot/2" in said  # what the gate waits for
@@ -62,10 +63,11 @@ def test_run_waits_for_the_external_robot_and_says_how_to_start_it(tmp_path):
         time.sleep(1.5)
         assert not run.started, "the clock must not start without robot 2"
         # start robot 2 exactly as printed
-        line = next(l for l in said.splitlines() if "examples/simple_robot.py" in l)
+        line = next(l for l in said.splitlines() if "platoon example-robot --connect" in l)
         cmd = shlex.split(line)
+        assert cmd[:2] == ["platoon", "example-robot"]
         assert cmd[cmd.index("--connect") + 1] == run.endpoint and cmd[cmd.index("--namespace") + 1] == run.namespace
-        robot = subprocess.Popen([sys.executable, *cmd[1:]], cwd=ROOT, stdout=subprocess.PIPE,
+        robot = subprocess.Popen([sys.executable, "-m", "platoon_sim.coordinator.cli", *cmd[1:]], cwd=ROOT, stdout=subprocess.PIPE,
                                  stderr=subprocess.STDOUT, text=True)
         try:
             result = run.wait(timeout=120)
@@ -132,7 +134,7 @@ def test_the_test_on_the_own_robot_page_passes_and_a_failing_test_leaves_no_proc
     doc = (ROOT / "docs" / "own-robot.md").read_text()
     block = re.findall(r"```python\n(.*?)```", doc, re.S)[-1]
     assert "platoon_run(" in block and "my_robot.py" in block
-    (tmp_path / "my_robot.py").write_text(EXAMPLE.read_text())
+    (tmp_path / "my_robot.py").write_text(SOURCE.read_text())  # `platoon example-robot --source`
     (tmp_path / "test_my_robot.py").write_text(block)
     (tmp_path / "test_failing.py").write_text(FAILING_TEST)
     (tmp_path / "conftest.py").write_text(DOC_TEST_CONFTEST)

@@ -115,3 +115,37 @@ def test_run_paper_single_from_a_temporary_directory(installed, tmp_path):
     assert x[-1] - x[0] > 1.0
     turned = [b - a for a, b in zip(j0.position, j1.position)]
     assert turned == pytest.approx([(x[-1] - x[0]) / RobotParams().r] * 2, rel=1e-3)
+
+
+def test_the_external_robot_hint_names_a_robot_the_wheel_has(installed, tmp_path):
+    """A pip user's `--external-robot 2`: the printed command starts the packaged example."""
+    import shlex
+
+    from tests.helpers.processes import wait_for
+
+    port = free_port()
+    err = tmp_path / "run.stderr"
+    with open(err, "w") as f:
+        run = subprocess.Popen([str(installed / "platoon"), "run", "paper-platoon", "--external-robot", "2",
+                                "--set", "sim.duration=1", "--listen", f"tcp/127.0.0.1:{port}",
+                                "--namespace", f"t{port}", "--quiet", "--json"], cwd=tmp_path, stdout=subprocess.PIPE,
+                               stderr=f, text=True, env=_env())
+    robot = None
+    try:
+        line = wait_for(lambda: next((l for l in err.read_text().splitlines() if "--id 2" in l
+                                      and "example-robot" in l), None), 60)
+        assert line, err.read_text()
+        cmd = shlex.split(line)
+        assert cmd[0] == "platoon"
+        robot = subprocess.Popen([str(installed / cmd[0]), *cmd[1:]], cwd=tmp_path, stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True, env=_env())
+        out, _ = run.communicate(timeout=120)
+        robot_out, _ = robot.communicate(timeout=30)
+    finally:
+        for p in (run, robot):
+            if p is not None and p.poll() is None:
+                p.kill()
+    assert run.returncode == 0, err.read_text()[-3000:]
+    assert robot.returncode == 0 and "stopping after 100 states" in robot_out, robot_out
+    result = json.loads(next(l for l in out.splitlines() if l.startswith("{")))
+    assert result["complete"] and not next(r for r in result["robots"] if r["id"] == 2)["failed"]
