@@ -87,8 +87,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "or not, instead of the recorded clock")
     parser.add_argument("--include-internal", action="store_true",
                         help="also replay /foxglove/* (as foxglove/*), NS/_rejected and NS/_liveliness")
-    parser.add_argument("--wait", type=bounded(float, 0, 3600, "seconds"), default=1.0, metavar="S",
-                        help="seconds to wait for a subscriber to appear before starting (default 1)")
+    parser.add_argument("--wait", type=bounded(float, 0, 3600, "seconds"), default=5.0, metavar="S",
+                        help="wait for a subscriber of the replayed channels (zenoh's matching status), at most "
+                             "S seconds, before the first message (default 5; 0 = start at once)")
     live_view.add_argument(parser)
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary line")
 
@@ -436,12 +437,20 @@ class _Outputs:
             if not self.quiet:
                 err.print(control.HELP, style="dim")
 
-    def wait_for_subscribers(self, seconds: float, stop: StopFlag) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline and not stop:
-            if any(p.matching_status.matching for p in self.pubs):
+    def wait_for_subscribers(self, seconds: float, stop: StopFlag, settle: float = 0.25) -> None:
+        """Start once a subscriber matches the replayed channels, or after `seconds`. A subscriber's
+        declarations reach the publishers one by one: after the first match, wait until every
+        publisher matches or none more did for `settle` s, so no channel starts unheard."""
+        now = time.monotonic()
+        deadline, matched, changed = now + seconds, 0, now
+        while now < deadline and not stop:
+            n = sum(1 for p in self.pubs if p.matching_status.matching)
+            if n != matched:
+                matched, changed = n, now
+            if matched == len(self.pubs) or (matched and now - changed >= settle):
                 break
             stop.wait(0.02)
+            now = time.monotonic()
 
     def close(self) -> None:
         for thing in (self.keyboard, self.ahead, self.view):
