@@ -5,7 +5,12 @@ server, fed with the same JSON channels, schemas and log times as the recording.
 - `LiveView(host, port)`: the server (its own SDK context, so nothing else in the process
   logs to it) with the Time capability; `log(topic, log_ns, data, schema_name, schema)`
   puts one message on a channel (advertised on first use) and moves the server's time to
-  the simulation time of the newest message.
+  the simulation time of the newest message. Every channel is latched, as a ROS 2
+  transient-local topic: a client that subscribes gets the channel's latest message at
+  once (to it alone), so panels fill at once and a channel first sent at the very end
+  (`world/summary`) still reaches a client that subscribes when it is advertised.
+  `close()` says "ended" in Foxglove's status bar, gives late subscribers `CLOSE_GRACE`
+  seconds, then stops the server (a WebSocket close frame to every client).
 - `Tee(writer, view)`: a recording writer that also shows what it writes (the recorder).
 - `Feed(view, namespace)`: wire messages as they are replayed, shown with the derived
   `/foxglove/*` channels made anew (the replay).
@@ -16,6 +21,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import threading
+import time
 
 from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.wire.keys import Keys
@@ -23,6 +30,7 @@ from platoon_sim.recorder.formats.foxglove import DERIVED_FROM, FoxgloveDeriver
 from platoon_sim.recorder.channels import PERMISSIVE_SCHEMA, message_schema, schema_name
 
 DEFAULT_HOST = "127.0.0.1"
+CLOSE_GRACE = 1.0  # s between the last message and the server's stop: time to subscribe to a last channel
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -49,15 +57,17 @@ class LiveView:
 
     def __init__(self, host: str, port: int, name: str = "platoon-sim"):
         import foxglove
-        from foxglove.websocket import Capability
+        from foxglove.websocket import Capability, ServerListener
 
         self._foxglove = foxglove
         self.context = foxglove.Context()
-        self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
-                                            capabilities=[Capability.Time])
-        self.host, self.port = host, self.server.port
         self._channels: dict[str, object] = {}
+        self._latest: dict[str, tuple[bytes, int]] = {}  # topic -> its newest (data, log_ns): the latch
         self._time = -1
+        self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
+                                            capabilities=[Capability.Time],
+                                            server_listener=_latch(ServerListener, self))
+        self.host, self.port = host, self.server.port
 
     @property
     def url(self) -> str:
@@ -73,16 +83,41 @@ class LiveView:
         return ch
 
     def log(self, topic: str, log_ns: int, data: bytes, name: str = "", schema: dict | None = None) -> None:
-        self._channel(topic, name, schema).log(data, log_time=max(0, int(log_ns)))
+        log_ns = max(0, int(log_ns))
+        channel = self._channel(topic, name, schema)
+        self._latest[topic] = (data, log_ns)
+        channel.log(data, log_time=log_ns)
         if log_ns > self._time:
-            self._time = int(log_ns)
+            self._time = log_ns
             self.server.broadcast_time(self._time)
 
-    def close(self) -> None:
+    def send_latest(self, topic: str, client_id: int) -> None:
+        """The channel's latest message again, to one client (that just subscribed)."""
+        latest, channel = self._latest.get(topic), self._channels.get(topic)
+        if latest is not None and channel is not None:
+            channel.log(latest[0], log_time=latest[1], sink_id=client_id)
+
+    def close(self, grace: float = CLOSE_GRACE) -> None:
         try:
+            from foxglove.websocket import StatusLevel
+
+            self.server.publish_status("platoon-sim: the run has ended; the live view closes", StatusLevel.Info)
+            time.sleep(grace)
             self.server.stop()
         except Exception:
             pass
+
+
+def _latch(base: type, view: LiveView):
+    """The SDK's server listener (a subclass of its `ServerListener`, imported only here): a new
+    subscription gets the channel's latest message, sent from a thread of its own rather than
+    from inside the SDK's callback."""
+
+    class Latch(base):
+        def on_subscribe(self, client, channel) -> None:
+            threading.Thread(target=view.send_latest, args=(channel.topic, client.id), daemon=True).start()
+
+    return Latch()
 
 
 class Tee:
