@@ -194,8 +194,8 @@ class Handle:
 
     def __init__(self, workdir: Path, name: str, scenario: str, *, sets=None, seed: int | None = None,
                  external: Mapping[int, Sequence[str]] | None = None, extra: Sequence[str] = (),
-                 cwd: Path | None = None, env: Mapping[str, str] | None = None):
-        self.port = free_port()
+                 cwd: Path | None = None, env: Mapping[str, str] | None = None, port: int | None = None):
+        self.port = port or free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.namespace = f"t{self.port}"
         self.recording = workdir / f"{name}.mcap"
@@ -209,6 +209,7 @@ class Handle:
         external = dict(external or {})
         self._seen: set[str] = set()  # the coordinator's tokens seen: "alive", "ready"
         self._watch = None
+        self._log = None  # every message of the run, from the harness's own session (`messages`, `wait_for`)
         self.external: dict[int, External] = {}
         self.proc = subprocess.Popen(
             run_command(scenario, self.endpoint, self.namespace, self.recording, self.log_dir, sets=sets,
@@ -233,12 +234,18 @@ class Handle:
 
     def _watch_started(self):
         """A zenoh session noting the coordinator's tokens: `alive` (it handles SIGINT from now on)
-        and `ready` (declared just after it started the clock)."""
+        and `ready` (declared just after it started the clock), and keeping every message."""
         import zenoh
 
+        from platoon_sim.coordinator.harness_messages import MessageLog
         from platoon_sim.protocol.runtime.bus import BusOptions
 
-        session = zenoh.open(BusOptions(connect=[self.endpoint]).zenoh_config())
+        config = BusOptions(connect=[self.endpoint]).zenoh_config()
+        # `platoon run` listens a moment after it starts: retry every 0.1-0.5 s, not zenoh's 1-4 s,
+        # so the session is linked well before the clock starts and no message is missed
+        config.insert_json5("connect/retry", '{"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}')
+        session = zenoh.open(config)
+        self._log = MessageLog(session, self.namespace)
 
         def on_token(sample) -> None:
             if sample.kind == zenoh.SampleKind.PUT:
@@ -254,6 +261,16 @@ class Handle:
 
     def wait_started(self, timeout: float = 60.0) -> bool:
         return bool(wait_for(lambda: self.started or self.proc.poll() is not None, timeout, 0.05)) and self.started
+
+    def messages(self, key: str) -> list:
+        """Every message so far on `key` (`robot/2/state` under the run's namespace, or a full key;
+        wildcards such as `robot/*/state` too), JSON decoded, in arrival order."""
+        return self._log.messages(key) if self._log is not None else []
+
+    def wait_for(self, key: str, predicate=None, timeout: float = 30.0):
+        """The first message on `key` for which `predicate(message)` is true (any message without
+        one), waiting up to `timeout` s while the run goes; None if none came in time."""
+        return self._log.wait_for(key, predicate, timeout) if self._log is not None else None
 
     def children(self) -> list[int]:
         """PIDs of the processes `platoon run` started (they connect to its endpoint)."""
@@ -329,6 +346,8 @@ class Handle:
             session, sub = self._watch
             self._watch = None
             try:
+                if self._log is not None:
+                    self._log.close()
                 sub.undeclare()
             finally:
                 session.close()
@@ -350,19 +369,22 @@ class Harness:
 
     def start(self, scenario: str, *, set=None, seed: int | None = None,
               external: Mapping[int, Sequence[str]] | None = None, args: Sequence[str] = (),
-              name: str | None = None, cwd: Path | None = None, env: Mapping[str, str] | None = None) -> Handle:
-        """Start a run and return at once (`handle.wait()` for its result)."""
+              name: str | None = None, cwd: Path | None = None, env: Mapping[str, str] | None = None,
+              port: int | None = None) -> Handle:
+        """Start a run and return at once (`handle.wait()` for its result); `port`: the loopback
+        port it listens on (default: a free one)."""
         handle = Handle(self.workdir, name or f"run{len(self.handles) + 1}", scenario, sets=set, seed=seed,
-                        external=external, extra=args, cwd=cwd, env=env)
+                        external=external, extra=args, cwd=cwd, env=env, port=port)
         self.handles.append(handle)
         return handle
 
     def __call__(self, scenario: str, *, set=None, seed: int | None = None,
                  external: Mapping[int, Sequence[str]] | None = None, args: Sequence[str] = (),
                  name: str | None = None, timeout: float = 300.0, cwd: Path | None = None,
-                 env: Mapping[str, str] | None = None) -> RunResult:
+                 env: Mapping[str, str] | None = None, port: int | None = None) -> RunResult:
         """Run `scenario` to its end and return its result (see `RunResult`)."""
-        handle = self.start(scenario, set=set, seed=seed, external=external, args=args, name=name, cwd=cwd, env=env)
+        handle = self.start(scenario, set=set, seed=seed, external=external, args=args, name=name, cwd=cwd, env=env,
+                            port=port)
         try:
             return handle.wait(timeout)
         finally:

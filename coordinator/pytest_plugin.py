@@ -13,8 +13,9 @@ environment where platoon-sim is installed:
 Each call runs the scenario with `platoon run` on a fresh loopback port and namespace,
 leaves out the robots named in `external` and starts the given command lines instead
 (`{connect}`, `{id}`, `{namespace}` filled in), waits for the end and returns a
-`coordinator.harness.RunResult`. `platoon_run.start(...)` returns at once with a handle
-(`wait()`, `wait_started()`, `children()`). Every process a test started is stopped when
+`coordinator.harness.RunResult` (`port=` chooses the run's loopback port). `platoon_run.start(...)`
+returns at once with a handle: `wait_for(key, predicate, timeout)` and `messages(key)` on the
+run's messages while it goes, `wait()`, `wait_started()`, `children()`. Every process a test started is stopped when
 the test ends, passed or failed. docs/own-robot.md has the details.
 """
 from __future__ import annotations

@@ -140,7 +140,7 @@ def test_the_test_on_the_own_robot_page_passes_and_a_failing_test_leaves_no_proc
     (tmp_path / "conftest.py").write_text(DOC_TEST_CONFTEST)
     res = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rA"], cwd=tmp_path,
                          capture_output=True, text=True, timeout=170)
-    assert "1 failed, 1 passed" in res.stdout, res.stdout[-4000:] + res.stderr[-2000:]
+    assert "1 failed, 2 passed" in res.stdout, res.stdout[-4000:] + res.stderr[-2000:]
     assert "PASSED test_my_robot.py" in res.stdout and "fails on purpose" in res.stdout
     endpoint = (tmp_path / "endpoint.txt").read_text()
     assert not processes_with(endpoint), "a process of the failed test's run is still there"
