@@ -23,6 +23,16 @@ def check_record_path(record: str | None, overwrite: bool) -> None:
                         "pass --overwrite to replace it, or name another file")
 
 
+def check_foxglove(address: str) -> None:
+    """`--foxglove [HOST:]PORT` on a port someone holds: one line now, not a failed recorder later."""
+    from platoon_sim.recorder.formats.live_view import parse_address
+
+    host, port = parse_address(address)
+    if port and port_taken(host, port):
+        raise UserError(f"--foxglove {address}: port {port} is in use (another live view or run?); "
+                        "pick another, or 0 for any free port")
+
+
 def port_taken(host: str, port: int) -> bool:
     """Whether a TCP listener on `host:port` could not be opened now (someone holds it)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

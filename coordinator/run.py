@@ -392,6 +392,8 @@ def run(args) -> int:
         raise UserError("--foxglove is served by the recorder: "
                         + ("give it to the `platoon record` you start (--attach starts none)" if args.attach
                            else "run with the recorder (drop --no-record / recorder.enabled=false)"))
+    if args.foxglove:
+        outputs.check_foxglove(args.foxglove)
     external = external_mod.check(args.external_robots, sc.robots.count, args.attach)
     if not args.attach:  # before anything starts: a run that cannot fit is refused, naming the limit
         from platoon_sim.coordinator import capacity

@@ -81,3 +81,15 @@ def test_a_run_without_endpoint_moves_off_a_taken_7447_and_an_explicit_listen_st
     finally:
         if held is not None:
             held.close()
+
+
+def test_foxglove_on_a_busy_port_is_one_line_and_exit_2_before_anything_starts(tmp_path):
+    held = _listen_on(port := free_port())
+    try:
+        p = run_platoon("run", "paper-single", *SHORT, "--foxglove", str(port), "--record", str(tmp_path / "f.mcap"),
+                        "--listen", f"tcp/127.0.0.1:{free_port()}", "--log-dir", str(tmp_path / "logs"), timeout=60)
+    finally:
+        held.close()
+    assert p.returncode == 2 and f"port {port} is in use" in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert not (tmp_path / "logs").exists() and not (tmp_path / "f.mcap").exists()  # nothing started
