@@ -10,8 +10,12 @@ bag with a stock ROS 2 and nothing of ours:
 | `/robot_{id}/odom` | `nav_msgs/msg/Odometry` | the robot's encoder odometry (pose and v, omega) |
 | `/robot_{id}/camera/pose` | `geometry_msgs/msg/PoseStamped` | the overhead camera, at capture time |
 | `/robot_{id}/joint_states` | `sensor_msgs/msg/JointState` | the true wheel angles, rates and applied torques |
+| `/tf_static`, `/robot_{id}/robot_description`, `/robot_{id}/{slip,limiter,spacing_error}` | see `ros2_model` | the robot's URDF, REP 105 `robot_{id}/odom` -> `robot_{id}/base_link` in `/tf`, the paper's quantities |
 
-Stamps and bag times are simulation time (the recording's `log_time`). The recording is
+Stamps and bag times are simulation time (the recording's `log_time`). Each topic carries
+the offered QoS its usual publisher has (reliable; `/tf_static` and the descriptions
+transient local) and `metadata.yaml` names the distribution of the message definitions
+(`ros_distro: jazzy`). The recording is
 read through `analysis.run_data.load_run`, the same per-robot series `platoon report` uses;
 the bag is written by `rosbags` (pure Python, no ROS installation).
 """
@@ -24,14 +28,17 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from platoon_sim.recorder.formats import ros2_model
+
 if TYPE_CHECKING:  # pragma: no cover
     from platoon_sim.analysis.run_data import RunData
 
 DISTRO = "ROS2_JAZZY"  # message definitions (identical for these types since Humble) and hashes
+ROS_DISTRO = "jazzy"  # what metadata.yaml says (rosbags writes its own name there)
 WORLD = "world"
 TF, CLOCK = "/tf", "/clock"
 TYPES = {"tf": "tf2_msgs/msg/TFMessage", "clock": "rosgraph_msgs/msg/Clock", "odom": "nav_msgs/msg/Odometry",
-         "pose": "geometry_msgs/msg/PoseStamped", "joints": "sensor_msgs/msg/JointState"}
+         "pose": "geometry_msgs/msg/PoseStamped", "joints": "sensor_msgs/msg/JointState", **ros2_model.TYPES}
 
 
 def add_arguments(p) -> None:
@@ -87,7 +94,8 @@ class _Build:
 
     def messages(self, run: "RunData") -> list[tuple[int, str, str, object]]:
         T = self.T
-        out: list[tuple[int, str, str, object]] = []
+        model = ros2_model.ModelBuild(self, run.scenario.params)
+        out: list[tuple[int, str, str, object]] = model.static(sorted(run.robots))
         tf: dict[int, list] = defaultdict(list)
         clock: set[int] = set()
         for rid, s in run.robots.items():
@@ -103,6 +111,7 @@ class _Build:
             for i, t in enumerate(s.enc_t):
                 ns = _ns(t)
                 tf[ns].append(self.transform(ns, f"robot_{rid}/encoder", s.enc_x[i], s.enc_y[i], s.enc_phi[i]))
+                tf[ns].append(model.base_link(ns, rid, s.enc_x[i], s.enc_y[i], s.enc_phi[i]))
                 out.append((ns, top["odom"], "odom", self.odometry(ns, rid, s.enc_x[i], s.enc_y[i], s.enc_phi[i],
                                                                    s.enc_v[i], s.enc_omega[i])))
             for i, t in enumerate(s.cam_t):
@@ -110,6 +119,7 @@ class _Build:
                 tf[ns].append(self.transform(ns, f"robot_{rid}/camera", s.cam_x[i], s.cam_y[i], s.cam_phi[i]))
                 out.append((ns, top["pose"], "pose", T["geometry_msgs/msg/PoseStamped"](
                     header=self.header(ns, WORLD), pose=self.pose(s.cam_x[i], s.cam_y[i], s.cam_phi[i]))))
+            out += model.quantities(rid, s, _ns)
         out += [(ns, TF, "tf", T["tf2_msgs/msg/TFMessage"](transforms=trs)) for ns, trs in tf.items()]
         out += [(ns, CLOCK, "clock", T["rosgraph_msgs/msg/Clock"](clock=self.time(ns))) for ns in clock]
         out.sort(key=lambda m: m[0])  # stable: within one time, in the order built
@@ -138,10 +148,13 @@ def write_bag(run: "RunData", out: str | Path) -> dict[str, tuple[str, int]]:
         for ns, topic, kind, msg in msgs:
             conn = conns.get(topic)
             if conn is None:
-                conn = conns[topic] = writer.add_connection(topic, TYPES[kind], typestore=ts)
+                conn = conns[topic] = writer.add_connection(topic, TYPES[kind], typestore=ts,
+                                                            offered_qos_profiles=[ros2_model.qos(topic)])
                 counts[topic] = [TYPES[kind], 0]
             writer.write(conn, ns, ts.serialize_cdr(msg, TYPES[kind]))
             counts[topic][1] += 1
+    meta = Path(out) / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("ros_distro: rosbags", f"ros_distro: {ROS_DISTRO}"))
     return {topic: (typ, n) for topic, (typ, n) in counts.items()}
 
 

@@ -32,11 +32,15 @@ def bag(tmp_path, capsys):
 def test_bag_has_the_standard_types_and_one_message_per_source(bag):
     rec, out, text = bag
     topics = read_bag(out)
-    expected_types = {"/clock": "rosgraph_msgs/msg/Clock", "/tf": "tf2_msgs/msg/TFMessage"}
-    for rid in (1, 2):
+    expected_types = {"/clock": "rosgraph_msgs/msg/Clock", "/tf": "tf2_msgs/msg/TFMessage",
+                      "/tf_static": "tf2_msgs/msg/TFMessage", "/robot_2/spacing_error": "std_msgs/msg/Float64"}
+    for rid in (1, 2):  # (robot 1, the leader, has no spacing error here)
         expected_types |= {f"/robot_{rid}/odom": "nav_msgs/msg/Odometry",
                            f"/robot_{rid}/camera/pose": "geometry_msgs/msg/PoseStamped",
-                           f"/robot_{rid}/joint_states": "sensor_msgs/msg/JointState"}
+                           f"/robot_{rid}/joint_states": "sensor_msgs/msg/JointState",
+                           f"/robot_{rid}/robot_description": "std_msgs/msg/String",
+                           f"/robot_{rid}/slip": "std_msgs/msg/Float64MultiArray",
+                           f"/robot_{rid}/limiter": "std_msgs/msg/Float64MultiArray"}
     assert {t: typ for t, (typ, _) in topics.items()} == expected_types
     # counts against the recording's own channel counts
     counts = {ch.topic: ch.count for ch in reader.summary(rec).channels}
@@ -50,7 +54,8 @@ def test_bag_has_the_standard_types_and_one_message_per_source(bag):
     # camera frames fall on world steps here: one TFMessage per step with every transform of it
     tf = topics["/tf"][1]
     assert len(tf) == steps
-    assert sum(len(m.transforms) for _, m in tf) == 2 * steps + 2 * steps + 2 * counts[f"{NS}/camera/poses"]
+    # truth, encoder and (REP 105) odom -> base_link per robot and step, and the camera's
+    assert sum(len(m.transforms) for _, m in tf) == 3 * 2 * steps + 2 * counts[f"{NS}/camera/poses"]
     for topic in expected_types:  # printed with its count
         assert topic in text
 
@@ -70,8 +75,10 @@ def test_bag_values_and_time_are_the_recordings(bag):
     assert list(joints.effort) == pytest.approx([0.02, 0.02])  # the applied torque after step 20
     _, last_tf = topics["/tf"][1][-1]
     frames = {tr.child_frame_id: tr for tr in last_tf.transforms}
-    assert set(frames) == {f"robot_{r}/{k}" for r in (1, 2) for k in ("truth", "encoder", "camera")}
-    assert all(tr.header.frame_id == "world" for tr in frames.values())
+    assert set(frames) == {f"robot_{r}/{k}" for r in (1, 2) for k in ("truth", "encoder", "camera", "base_link")}
+    assert all(tr.header.frame_id == ("robot_1/odom" if c == "robot_1/base_link" else "robot_2/odom"
+                                      if c == "robot_2/base_link" else "world") for c, tr in frames.items())
+    assert frames["robot_2/base_link"].transform.translation.x == pytest.approx(odom.pose.pose.position.x)
     assert frames["robot_1/truth"].transform.translation.x == pytest.approx(truth_x(1, STEPS))
     _, clock = topics["/clock"][1][-1]
     assert (clock.clock.sec, clock.clock.nanosec) == (1, 0)
@@ -118,3 +125,35 @@ def test_a_contract_v1_recording_exports_too(tmp_path):
     assert len(topics["/clock"][1]) == counts["platoon/world/truth"]
     for rid in (1, 2, 3):
         assert len(topics[f"/robot_{rid}/odom"][1]) == counts[f"platoon/robot/{rid}/pose"]
+
+
+def test_bag_has_a_model_static_frames_the_papers_quantities_and_qos(bag):
+    """What a ROS user takes further: robot_description whose joints are joint_states',
+    /tf_static, slip and limiter fields by name, QoS and the distribution in metadata.yaml."""
+    import xml.etree.ElementTree as ET
+
+    import yaml
+
+    _, out, _ = bag
+    topics = read_bag(out)
+    (_, desc), = topics["/robot_2/robot_description"][1]
+    robot = ET.fromstring(desc.data)
+    joints = {j.get("name"): j.get("type") for j in robot.iter("joint")}
+    _, js = topics["/robot_2/joint_states"][1][0]
+    assert all(joints[name] == "continuous" for name in js.name)
+    assert {link.get("name") for link in robot.iter("link")} >= {"robot_2/base_link", "robot_2/caster"}
+    (_, static), = topics["/tf_static"][1]
+    assert {(t.header.frame_id, t.child_frame_id) for t in static.transforms} >= {("world", "robot_1/odom"),
+                                                                                ("world", "robot_2/odom")}
+    _, limiter = topics["/robot_2/limiter"][1][-1]
+    fields = dict(zip(limiter.layout.dim[0].label.split(","), limiter.data))
+    assert fields["tau_limit"] == pytest.approx(0.092, abs=1e-3) and fields["saturated_r"] in (0.0, 1.0)
+    _, slip = topics["/robot_2/slip"][1][-1]
+    _, joints_last = topics["/robot_2/joint_states"][1][-1]
+    assert dict(zip(slip.layout.dim[0].label.split(","), slip.data))["tau_r"] == joints_last.effort[0]
+    meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["ros_distro"] == "jazzy"
+    qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]
+           for t in meta["topics_with_message_count"]}
+    assert qos["/tf_static"]["durability"] == "transient_local" and qos["/tf"]["durability"] == "volatile"
+    assert all(q["reliability"] == "reliable" for q in qos.values())
