@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from rich.console import Console
 from rich.markup import escape
@@ -48,6 +49,25 @@ def _fmt_time(ns: int | None) -> str:
     return "-" if ns is None else f"{ns / 1e9:.3f} s"
 
 
+def _is_ros2(s: RecordingSummary) -> bool:
+    """A ROS 2 bag's storage file (CDR messages, `ros2msg` schemas), not a recording of ours."""
+    return "recording" not in s.metadata and any(c.schema_encoding == "ros2msg" for c in s.channels)
+
+
+def _contract(s: RecordingSummary) -> str:
+    return "ROS 2 messages (CDR), not a platoon-sim recording" if _is_ros2(s) else f"contract v{contract_version(s.metadata)}"
+
+
+def bag_storage(path: str) -> str:
+    """The MCAP file of a rosbag2 folder (`metadata.yaml` and one `.mcap`), else `path` itself."""
+    folder = Path(path)
+    if folder.is_dir() and (folder / "metadata.yaml").is_file():
+        files = sorted(folder.glob("*.mcap"))
+        if len(files) == 1:
+            return str(files[0])
+    return path
+
+
 def describe(s: RecordingSummary, scenario: dict | None, integ: Integrity | None = None) -> dict:
     """Everything `info` shows, as plain data (the `--json` output)."""
     report = from_metadata(s.metadata)
@@ -55,7 +75,7 @@ def describe(s: RecordingSummary, scenario: dict | None, integ: Integrity | None
         "file": str(s.path), "size_bytes": s.size,
         "complete": (not s.truncated and (report is None or bool(report.get("complete")))
                      and not (integ is not None and integ.damaged)),
-        "contract_version": contract_version(s.metadata), "completeness": report,
+        "contract_version": None if _is_ros2(s) else contract_version(s.metadata), "completeness": report,
         "integrity": None if integ is None else integ.to_json(),
         "messages": s.message_count, "start_s": None if s.start_ns is None else s.start_ns / 1e9,
         "end_s": None if s.end_ns is None else s.end_ns / 1e9, "duration_s": s.duration,
@@ -115,7 +135,7 @@ def print_integrity(integ: Integrity, console: Console) -> None:
 def print_info(s: RecordingSummary, scenario: dict | None, console: Console, integ: Integrity) -> None:
     report = from_metadata(s.metadata)
     console.print(f"[bold]{escape(str(s.path))}[/]  {s.size / 1e6:.2f} MB, {_state(s, integ, report)}, "
-                  f"contract v{contract_version(s.metadata)}")
+                  f"{_contract(s)}")
     print_recorder_report(report, console)
     intact = "" if integ.messages == s.message_count else f" ([bold]{integ.messages} read back intact[/])"
     console.print(f"duration (sim): [bold]{s.duration:.3f} s[/]  ({_fmt_time(s.start_ns)} .. {_fmt_time(s.end_ns)}), "
@@ -147,7 +167,7 @@ def print_info(s: RecordingSummary, scenario: dict | None, console: Console, int
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of `platoon info` (no zenoh options: it reads a file)."""
-    parser.add_argument("file", metavar="FILE", help="MCAP recording")
+    parser.add_argument("file", metavar="FILE", help="MCAP recording (or a ROS 2 bag folder from `platoon export`)")
     parser.add_argument("--json", action="store_true", help="print a JSON object instead of tables")
     parser.add_argument("--recover", metavar="OUT", default=None,
                         help="write OUT, a complete, indexed copy of everything intact in FILE "
@@ -176,6 +196,7 @@ def run(args: argparse.Namespace) -> int:
         if code:
             return code
         args.file = args.recover
+    args.file = bag_storage(args.file)  # a bag folder: its MCAP storage file
     try:
         s = summary(args.file)
         raw = read_scenario(args.file)

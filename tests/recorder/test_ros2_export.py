@@ -2,6 +2,7 @@
 standard types, one message per source message, and the recording's values."""
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -157,3 +158,14 @@ def test_bag_has_a_model_static_frames_the_papers_quantities_and_qos(bag):
            for t in meta["topics_with_message_count"]}
     assert qos["/tf_static"]["durability"] == "transient_local" and qos["/tf"]["durability"] == "volatile"
     assert all(q["reliability"] == "reliable" for q in qos.values())
+
+
+def test_info_reads_the_bag_folder_and_does_not_call_it_a_contract(bag, capsys):
+    _, out, _ = bag
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "ROS 2 messages (CDR), not a platoon-sim recording" in text and "contract v" not in text
+    assert "/robot_2/robot_description" in text
+    assert main(["info", str(out), "--json"]) == 0
+    described = json.loads(capsys.readouterr().out)
+    assert described["contract_version"] is None and described["file"].endswith(".mcap")
