@@ -12,7 +12,10 @@ bag with a stock ROS 2 and nothing of ours:
 | `/robot_{id}/joint_states` | `sensor_msgs/msg/JointState` | the true wheel angles, rates and applied torques |
 | `/tf_static`, `/robot_{id}/robot_description`, `/robot_{id}/{slip,limiter,spacing_error}` | see `ros2_model` | the robot's URDF, REP 105 `robot_{id}/odom` -> `robot_{id}/base_link` in `/tf`, the paper's quantities |
 
-Stamps and bag times are simulation time (the recording's `log_time`). Each topic carries
+Stamps and bag times are an epoch plus simulation time (the recording's `log_time`):
+`--epoch wall` (default) is the recording's wall start (`started_at`), so the bag is
+dated when the run was; `--epoch 0` gives bare simulation time (a bag from 1970, as a
+simulator's `/clock` from 0 s); `--epoch S` any Unix time in seconds. Each topic carries
 the offered QoS its usual publisher has (reliable; `/tf_static` and the descriptions
 transient local) and `metadata.yaml` names the distribution of the message definitions
 (`ros_distro: jazzy`). The recording is
@@ -21,8 +24,10 @@ the bag is written by `rosbags` (pure Python, no ROS installation).
 """
 from __future__ import annotations
 
+import argparse
 import math
 from collections import defaultdict
+from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -45,6 +50,32 @@ def add_arguments(p) -> None:
     p.add_argument("file", help="an MCAP recording of a run")
     p.add_argument("--ros2", required=True, metavar="DIR",
                    help="write a rosbag2 bag (MCAP storage, CDR, standard message types) to this new folder")
+    p.add_argument("--epoch", type=_epoch, default="wall", metavar="wall|S",
+                   help="stamps are this Unix time [s] plus simulation time: `wall` (default) the recording's "
+                        "wall start, 0 bare simulation time")
+
+
+def _epoch(text: str) -> str | float:
+    if text == "wall":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0 <= value < 4e9:
+        raise argparse.ArgumentTypeError(f"--epoch wants `wall` or Unix seconds >= 0, got {text!r}")
+    return value
+
+
+def epoch_ns(epoch: str | float, metadata: dict) -> tuple[int, str | None]:
+    """The stamps' offset [ns] and, when `wall` cannot be had (no `started_at`), why 0 is used."""
+    if epoch != "wall":
+        return int(round(float(epoch) * 1e9)), None
+    started = metadata.get("recording", {}).get("started_at")
+    try:
+        return int(datetime.fromisoformat(started).timestamp()) * 1_000_000_000, None
+    except (TypeError, ValueError):
+        return 0, "the recording stores no wall start (`started_at`): stamps are bare simulation time"
 
 
 def topics(rid: int) -> dict[str, str]:
@@ -59,10 +90,11 @@ def _ns(t: float) -> int:
 class _Build:
     """Turns a RunData into (time ns, topic, type key, message) tuples; no I/O."""
 
-    def __init__(self, typestore):
-        self.T = typestore.types
+    def __init__(self, typestore, offset_ns: int = 0):
+        self.T, self.offset = typestore.types, offset_ns
 
     def time(self, ns: int):
+        ns += self.offset
         return self.T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
     def header(self, ns: int, frame: str):
@@ -132,13 +164,14 @@ def typestore():
     return get_typestore(getattr(Stores, DISTRO))
 
 
-def write_bag(run: "RunData", out: str | Path) -> dict[str, tuple[str, int]]:
-    """Write the bag folder `out` (must not exist); topic -> (type, message count)."""
+def write_bag(run: "RunData", out: str | Path, offset_ns: int = 0) -> dict[str, tuple[str, int]]:
+    """Write the bag folder `out` (must not exist), stamped `offset_ns` + simulation time;
+    topic -> (type, message count)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
     ts = typestore()
-    msgs = _Build(ts).messages(run)
+    msgs = _Build(ts, offset_ns).messages(run)
     counts: dict[str, list] = {}
     writer = Writer(Path(out), version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
     writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)  # zstd chunks inside the MCAP file
@@ -151,7 +184,7 @@ def write_bag(run: "RunData", out: str | Path) -> dict[str, tuple[str, int]]:
                 conn = conns[topic] = writer.add_connection(topic, TYPES[kind], typestore=ts,
                                                             offered_qos_profiles=[ros2_model.qos(topic)])
                 counts[topic] = [TYPES[kind], 0]
-            writer.write(conn, ns, ts.serialize_cdr(msg, TYPES[kind]))
+            writer.write(conn, ns + offset_ns, ts.serialize_cdr(msg, TYPES[kind]))
             counts[topic][1] += 1
     meta = Path(out) / "metadata.yaml"
     meta.write_text(meta.read_text().replace("ros_distro: rosbags", f"ros_distro: {ROS_DISTRO}"))
@@ -168,8 +201,13 @@ def run(args) -> int:
     out = Path(args.ros2)
     if out.exists():
         raise RecordingError(f"{out} exists already; a bag is a new folder (remove it or pick another name)")
+    from platoon_sim.recorder.read.reader import summary
+
     data = load_run(args.file)  # RecordingError (one line, exit 2) for a file that is not a run
-    counts = write_bag(data, out)
+    offset, why = epoch_ns(getattr(args, "epoch", "wall"), summary(args.file).metadata)
+    if why:
+        data.notes.append(why)
+    counts = write_bag(data, out, offset)
     table = Table(title=f"{out} (rosbag2, MCAP storage, CDR): {data.name}, {data.summary.last_t:.2f} s")
     table.add_column("topic")
     table.add_column("type")
@@ -180,6 +218,9 @@ def run(args) -> int:
     console.print(table)
     for note in data.notes:
         console.print(f"[yellow]note[/]: {note}")
+    if offset:
+        console.print(f"stamps: {offset / 1e9:.0f} s (Unix time, {datetime.fromtimestamp(offset / 1e9).isoformat()}) "
+                      "+ simulation time", highlight=False)
     console.print(f"play it with: ros2 bag play {out}   (it carries /clock: run viewers with use_sim_time; "
                   "rviz2 fixed frame `world`)", highlight=False)
     return 0

@@ -169,3 +169,18 @@ def test_info_reads_the_bag_folder_and_does_not_call_it_a_contract(bag, capsys):
     assert main(["info", str(out), "--json"]) == 0
     described = json.loads(capsys.readouterr().out)
     assert described["contract_version"] is None and described["file"].endswith(".mcap")
+
+
+def test_stamps_start_at_the_epoch_asked_for_and_wall_is_the_recordings_start(tmp_path):
+    rec = make_recording(tmp_path / "run.mcap")
+    assert main(["export", str(rec), "--ros2", str(tmp_path / "bag"), "--epoch", "1000"]) == 0
+    topics = read_bag(tmp_path / "bag")
+    times = [t for _, msgs in topics.values() for t, _ in msgs]
+    assert min(times) == 1000 * 10**9 and max(times) == 1000 * 10**9 + round(STEPS * DT * 1e9)
+    _, odom = topics["/robot_2/odom"][1][-1]
+    assert stamp(odom.header) == pytest.approx(1000 + STEPS * DT)
+    _, clock = topics["/clock"][1][0]
+    assert (clock.clock.sec, clock.clock.nanosec) == (1000, 0)
+    started = {"recording": {"started_at": "2026-12-20T14:16:48+00:00"}}
+    assert ros2_export.epoch_ns("wall", started) == (1797776208 * 10**9, None)
+    assert ros2_export.epoch_ns("wall", {})[0] == 0 and "started_at" in ros2_export.epoch_ns("wall", {})[1]
