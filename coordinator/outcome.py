@@ -2,13 +2,13 @@
 file is missing, the table or JSON printed, and the exit status with the line that explains it."""
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from platoon_sim.analysis.summary import RunSummary, results_table, table_title
 from platoon_sim.coordinator.ending import recording_fault
+from platoon_sim.protocol import jsonout
 
 
 def _summary_from_file(coord, record_path: Path, console):
@@ -81,7 +81,7 @@ def print_json(plan, coord, outcome: RunOutcome) -> None:
     from platoon_sim.protocol.wire.keys import CONTRACT_VERSION
 
     ws, c = coord.world_summary, outcome.completeness
-    print(json.dumps({"scenario": plan.sc.name, "contract_version": CONTRACT_VERSION,
+    print(jsonout.dumps({"scenario": plan.sc.name, "contract_version": CONTRACT_VERSION,
                       "complete": outcome.complete, "recording_fault": outcome.fault,
                       "steps": coord.step, "run_wall_s": coord.run_wall_s, "run_cpu_s": coord.run_cpu_s,
                       "cpu_by_role": coord.cpu_by_role, "startup_s": coord.startup_s,

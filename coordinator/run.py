@@ -51,6 +51,7 @@ def add_arguments(p) -> None:
     p.add_argument("--record", default=None, metavar="FILE", type=out_file,
                    help="MCAP file to record to (default runs/<scenario>.mcap under the current directory)")
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
+    p.add_argument("--overwrite", action="store_true", help="replace the --record FILE if it exists (else refused)")
     p.add_argument("--foxglove", type=_foxglove_address, default=None, metavar="[HOST:]PORT",
                    help="serve the run live to Foxglove (WebSocket) on HOST:PORT, from the recorder "
                         "(host default 127.0.0.1); needs the recorder, so not with --no-record or --attach")
@@ -138,6 +139,7 @@ class RunPlan:
     foxglove: str | None
     quiet: bool
     json: bool
+    listen_note: str | None = None  # the default port was taken: which one the run took instead
 
 
 def plan_run(args) -> RunPlan:
@@ -145,6 +147,7 @@ def plan_run(args) -> RunPlan:
     from platoon_sim.coordinator import external as external_mod
     from platoon_sim.coordinator import hosts as hosts_mod
     from platoon_sim.coordinator.scenarios import load_scenario
+    from platoon_sim.coordinator import outputs
 
     overrides = list(args.overrides)
     if args.mode:
@@ -159,6 +162,8 @@ def plan_run(args) -> RunPlan:
         raise UserError("--foxglove is served by the recorder: "
                         + ("give it to the `platoon record` you start (--attach starts none)" if args.attach
                            else "run with the recorder (drop --no-record / recorder.enabled=false)"))
+    if args.foxglove:
+        outputs.check_foxglove(args.foxglove)
     external = external_mod.check(args.external_robots, sc.robots.count, args.attach)
     if not args.attach:  # before anything starts: a run that cannot fit is refused, naming the limit
         from platoon_sim.coordinator import capacity
@@ -166,14 +171,18 @@ def plan_run(args) -> RunPlan:
         if why:
             raise UserError(why)
     opts = BusOptions.from_args(args)
-    if not args.attach and not opts.listen:
-        opts.listen = [DEFAULT_ENDPOINT]
+    note = None
+    if sc.recorder.enabled and not args.attach:
+        outputs.check_record_path(args.record, args.overwrite)
+    if not args.attach and not opts.listen:  # none asked for: 7447, or a free port if it is taken
+        listen, note = outputs.default_listen(DEFAULT_ENDPOINT)
+        opts.listen = [listen]
     if not args.attach and (args.hub or sc.robots.count >= HUB_FROM):
         opts.mode = "router"  # a full mesh of N peers is N^2/2 links: from HUB_FROM robots on, one hub
     labels = () if args.attach else hosts_mod.labels(sc.robots.count, per_process, external)
     return RunPlan(sc, opts, args.attach, external, per_process, picked, labels, sc.recorder.enabled,
                    Path(args.record or f"runs/{sc.name}.mcap"), Path(args.log_dir or f"runs/logs/{sc.name}"),
-                   args.foxglove, args.quiet, args.json)
+                   args.foxglove, args.quiet, args.json, note)
 
 
 def run(args) -> int:
@@ -182,6 +191,8 @@ def run(args) -> int:
     console = Console(stderr=True, width=None if sys.stderr.isatty() else 140)
     plan = plan_run(args)
     opts = plan.opts
+    if plan.listen_note:
+        console.print(plan.listen_note, highlight=False)
     secure_set, fresh_set = _secure(opts, plan.sc, plan.attach, plan.labels) if opts.secure is not None else (None, False)
     stop = StopFlag()
     try:

@@ -242,8 +242,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _open(args, out: Path, log) -> "RecorderProcess | int":
     """The recorder on the bus with its file open, or the exit status of why it cannot be."""
+    opts = BusOptions.from_args(args)  # a bad option is the user's: BusOptionError, exit 2
     try:
-        return RecorderProcess(BusOptions.from_args(args), out, flush_interval=args.flush_interval,
+        return RecorderProcess(opts, out, flush_interval=args.flush_interval,
                                foxglove=not getattr(args, "no_foxglove", False), log=log,
                                topics=args.topics, exclude=args.exclude, compression=args.compression,
                                split_duration=args.split_duration, split_size=args.split_size,
