@@ -6,7 +6,8 @@ import msgspec
 
 from platoon_sim.protocol import jsonout
 from platoon_sim.protocol.scenario.params import derived
-from platoon_sim.protocol.scenario.spec import apply_overrides, from_dict
+from platoon_sim.protocol.scenario.spec import from_dict
+from platoon_sim.protocol.scenario.load import apply_overrides
 from platoon_sim.protocol.runtime.argtypes import add_set_argument
 
 

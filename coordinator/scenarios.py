@@ -5,7 +5,9 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
-from platoon_sim.protocol.scenario.spec import Scenario, ScenarioError, load
+from platoon_sim.protocol.scenario.spec import Scenario, ScenarioError
+
+from platoon_sim.protocol.scenario.load import load
 from platoon_sim.protocol.scenario.suggest import did_you_mean
 
 

@@ -154,3 +154,25 @@ def test_pyproject_installs_every_package_under_one_name():
     packages = {m for m, p in MODULES.items() if p.name == "__init__.py"}
     assert set(conf["packages"]) == {f"{NS}.{p}" for p in packages}
     assert conf["package-dir"] == {f"{NS}.{top}": top for top in TOPS}
+
+
+MAX_MODULE_LINES = 450
+MAX_FUNCTION_LINES = 60
+EXEMPT = {"world.kernel"}  # the numba kernel: one compiled loop, kept whole for speed
+
+
+def test_modules_and_functions_stay_small():
+    """A module has one job and a function one step of it; the numba kernel is the exception."""
+    big = []
+    for module, path in MODULES.items():
+        if module in EXEMPT:
+            continue
+        text = path.read_text()
+        if len(text.splitlines()) > MAX_MODULE_LINES:
+            big.append(f"{module}: {len(text.splitlines())} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_FUNCTION_LINES:
+                    big.append(f"{module}.{node.name}: {n} lines")
+    assert not big, "\n".join(big)

@@ -84,7 +84,8 @@ def test_every_number_has_a_range_and_the_docs_print_it(prefix, kind):
 
 
 def test_a_value_just_outside_its_range_is_refused_naming_the_key():
-    from platoon_sim.protocol.scenario.spec import ScenarioError, apply_overrides, from_dict
+    from platoon_sim.protocol.scenario.spec import ScenarioError, from_dict
+    from platoon_sim.protocol.scenario.load import apply_overrides
 
     import typing
 

@@ -7,7 +7,8 @@ import pytest
 
 from platoon_sim.coordinator.inprocess import run_inprocess
 from platoon_sim.coordinator.scenarios import load_scenario
-from platoon_sim.protocol.scenario.spec import apply_overrides, from_dict
+from platoon_sim.protocol.scenario.spec import from_dict
+from platoon_sim.protocol.scenario.load import apply_overrides
 
 
 def _single(limited: bool):

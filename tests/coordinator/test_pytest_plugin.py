@@ -6,7 +6,7 @@ from importlib.metadata import entry_points
 
 import platoon_sim.coordinator.pytest_plugin as plugin
 from platoon_sim.coordinator.harness import Harness, fill, set_args
-from platoon_sim.protocol.scenario.spec import apply_overrides
+from platoon_sim.protocol.scenario.load import apply_overrides
 
 
 def test_the_plugin_is_registered_once_although_named_twice(request):

@@ -11,7 +11,8 @@ from platoon_sim.protocol.wire import codec
 from platoon_sim.protocol.wire.keys import Keys
 from platoon_sim.protocol.wire.messages import Cmd, Pose, RobotTruth, Sensors, Truth, WheelTruth
 from platoon_sim.protocol.scenario.params import RobotParams, derived
-from platoon_sim.protocol.scenario.spec import ScenarioError, apply_overrides, from_dict, load, parse_value
+from platoon_sim.protocol.scenario.spec import ScenarioError, from_dict
+from platoon_sim.protocol.scenario.load import apply_overrides, load, parse_value
 
 
 def test_roundtrip_every_field_survives():

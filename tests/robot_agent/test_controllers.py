@@ -35,7 +35,8 @@ def test_control_mode_picks_the_controller():
 
 
 def test_unknown_controller_section_key_is_an_error_naming_it():
-    from platoon_sim.protocol.scenario.spec import ScenarioError, apply_overrides
+    from platoon_sim.protocol.scenario.spec import ScenarioError
+    from platoon_sim.protocol.scenario.load import apply_overrides
 
     with pytest.raises(ScenarioError, match=r"control\.cacc\.gain.*valid keys in \[control\.cacc\]: headway"):
         apply_overrides({}, ["control.cacc.gain=1"])
