@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import json
 import random
-import time
 
 import pytest
 import zenoh
 
 from platoon_sim.protocol.runtime.options import BusOptions
 from tests.helpers.runs import Run, read_mcap
+from tests.helpers.attackers import flood
 
 pytestmark = pytest.mark.integration
 
@@ -32,14 +32,10 @@ def test_a_bounded_flood_loses_nothing_of_a_lockstep_recording(tmp_path):
     rng = random.Random(11)
     payloads = _payloads(rng)
     session = zenoh.open(BusOptions(connect=[run.endpoint]).zenoh_config())
-    sent = 0
     try:
         assert run.wait_started()
-        while run.proc.poll() is None and sent < FLOOD:
-            for key in KEYS:
-                session.put(f"{run.namespace}/{key}", rng.choice(payloads))
-                sent += 1
-            time.sleep(0.001)
+        sent = flood(session, run.namespace, KEYS, lambda: payloads, rng, running=lambda: run.proc.poll() is None,
+                     limit=FLOOD, seconds=240, pause=0.001)
     finally:
         session.close()
     code, result, err = run.wait(timeout=240)

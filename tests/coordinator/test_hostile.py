@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 
 from platoon_sim.protocol.runtime.options import BusOptions
 from tests.helpers.runs import Run, events, read_mcap, wait_for
+from tests.helpers.attackers import flood
 from tests.helpers.processes import alive
 
 pytestmark = pytest.mark.integration
@@ -112,13 +113,8 @@ def test_fuzz_on_every_key_changes_nothing(tmp_path):
     clock = session.declare_subscriber(f"{ns}/sim/clock", on_clock)
     try:
         assert dirty.wait_started()
-        deadline = time.monotonic() + 25
-        while dirty.proc.poll() is None and time.monotonic() < deadline and sent < 6000:
-            payloads = fuzz_payloads(rng, now[0], 1200)
-            for key in KEYS:
-                session.put(f"{ns}/{key}", rng.choice(payloads))
-                sent += 1
-            time.sleep(0.002)
+        sent = flood(session, ns, KEYS, lambda: fuzz_payloads(rng, now[0], 1200), rng,
+                     running=lambda: dirty.proc.poll() is None, limit=6000, seconds=25, pause=0.002)
     finally:
         clock.undeclare()
         session.close()

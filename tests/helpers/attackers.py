@@ -19,3 +19,19 @@ def forged_state(step: int, dt: float = 0.01) -> bytes:
                               omega=0.0, tau_r_raw=0.12, tau_l_raw=-0.12, tau_limit=0.13, saturated_r=False,
                               saturated_l=False, encoder_r=0, encoder_l=0, x_e=0.0, y_e=0.0, phi_e=0.0,
                               mu_estimate=0.5))
+
+
+def flood(session, namespace: str, keys, payloads, rng, *, running, limit: int, seconds: float,
+          pause: float) -> int:
+    """Put a random one of `payloads()` on each of `keys` (under `namespace`), round after round,
+    while `running()` and within `limit` messages and `seconds`; returns how many were sent."""
+    import time
+
+    sent, deadline = 0, time.monotonic() + seconds
+    while running() and sent < limit and time.monotonic() < deadline:
+        batch = payloads()
+        for key in keys:
+            session.put(f"{namespace}/{key}", rng.choice(batch))
+            sent += 1
+        time.sleep(pause)
+    return sent
