@@ -222,11 +222,12 @@ def run(args: argparse.Namespace) -> int:
     if args.flush_interval is not None and not args.flush_interval > 0:
         print("error: --flush-interval must be > 0", file=sys.stderr)
         return 2
+    stop = StopFlag()  # first: a SIGTERM while the session opens (a client waits for its router) is a stop
     proc = _open(args, out, log)
     if isinstance(proc, int):
         return proc
     try:
-        _record(proc, args, out, StopFlag(), log)
+        _record(proc, args, out, stop, log)
     finally:
         try:
             report = proc.finish()
