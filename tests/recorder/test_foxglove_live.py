@@ -121,9 +121,11 @@ def test_run_and_replay_served_live(tmp_path):
 
     # the recording, replayed live: same channels, the derived ones made anew
     fox2 = free_port()
-    # --delay: the watcher is connected before the 4 s of replay start (CI once saw none of its tf)
+    # --delay: the watcher is connected before the replay starts; --rate 0.5: a watcher on a loaded
+    # machine keeps up (at full rate CI saw one fall behind, be dropped by the server and miss the tf)
     replay = subprocess.Popen(platoon_cmd("replay", str(run.mcap), "--foxglove", str(fox2), "--wait", "0",
-                                          "--delay", "1", "--namespace", run.namespace + "r", "--quiet"),
+                                          "--delay", "1", "--rate", "0.5", "--namespace", run.namespace + "r",
+                                          "--quiet"),
                               cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         advertised, got, times = watch(fox2, want)
