@@ -72,7 +72,7 @@ services:
 
   recorder:
     <<: *platoon
-    command: ["platoon", "record", "--out", "/data/paper-platoon.mcap"]
+    command: ["platoon", "record", "--out", "/data/paper-platoon.mcap", "--overwrite"]  # a restart (or the next `up`) replaces it
     volumes: ["./runs/compose:/data", "secure:/secure:ro"]
     stop_grace_period: 20s  # on an abort it still writes the summary and indexes
 

@@ -11,16 +11,14 @@ from __future__ import annotations
 
 import errno
 import socket
-from pathlib import Path
 
 from platoon_sim.protocol.errors import UserError
+from platoon_sim.protocol.runtime.argtypes import refuse_existing
 
 
 def check_record_path(record: str | None, overwrite: bool) -> None:
     """Refuse an explicit `--record FILE` that exists, unless `overwrite` (one line, exit 2)."""
-    if record and not overwrite and Path(record).exists():
-        raise UserError(f"--record {record}: the file exists (a recording of an earlier run?); "
-                        "pass --overwrite to replace it, or name another file")
+    refuse_existing("--record", record, overwrite)
 
 
 def check_foxglove(address: str) -> None:

@@ -54,7 +54,8 @@ def add_arguments(p) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace the --record FILE if it exists (else refused)")
     p.add_argument("--foxglove", type=_foxglove_address, default=None, metavar="[HOST:]PORT",
                    help="serve the run live to Foxglove (WebSocket) on HOST:PORT, from the recorder "
-                        "(host default 127.0.0.1); needs the recorder, so not with --no-record or --attach")
+                        "(host default 127.0.0.1); with --no-record the recorder process writes no file "
+                        "and serves the live view alone; not with --attach (it starts no recorder)")
     p.add_argument("--attach", action="store_true",
                    help="start no processes: wait for a world, robots and a recorder started elsewhere")
     p.add_argument("--external-robot", dest="external_robots", type=int, action="append", default=[], metavar="N",
@@ -158,16 +159,16 @@ def plan_run(args) -> RunPlan:
         overrides.append(f"robots.per_process={args.robots_per_process}")
     sc = load_scenario(args.scenario, overrides, args.seed)
     per_process, picked = hosts_mod.per_process(sc.robots.count, sc.robots.per_process)
-    if args.foxglove and (args.attach or not sc.recorder.enabled):
-        raise UserError("--foxglove is served by the recorder: "
-                        + ("give it to the `platoon record` you start (--attach starts none)" if args.attach
-                           else "run with the recorder (drop --no-record / recorder.enabled=false)"))
+    if args.foxglove and args.attach:
+        raise UserError("--foxglove is served by the recorder: give it to the `platoon record` you start "
+                        "(--attach starts none)")
     if args.foxglove:
         outputs.check_foxglove(args.foxglove)
     external = external_mod.check(args.external_robots, sc.robots.count, args.attach)
     if not args.attach:  # before anything starts: a run that cannot fit is refused, naming the limit
         from platoon_sim.coordinator import capacity
-        why = capacity.refusal(sc.robots.count - len(external), sc.recorder.enabled, capacity.machine_memory())
+        why = capacity.refusal(sc.robots.count - len(external), sc.recorder.enabled or bool(args.foxglove),
+                               capacity.machine_memory())
         if why:
             raise UserError(why)
     opts = BusOptions.from_args(args)
@@ -208,7 +209,7 @@ def run(args) -> int:
     try:
         if not plan.attach:
             launcher = _start_children(plan, coord)
-        expected = coord.expected()
+        expected = coord.expected() + (["recorder/0"] if plan.foxglove and not plan.record else [])
         _say_start(plan, secure_set, launcher, console)
         try:
             wait_for_processes(coord, launcher, expected, stop, _startup_timeout(plan, secure_set, console), console)
@@ -239,10 +240,13 @@ def _start_children(plan: RunPlan, coord: Coordinator):
     # the children take the scenario only from us: the digest of what our queryable serves
     os.environ[ENV_CONFIG_DIGEST] = config_digest(coord.config_json)
     launcher = Launcher(_child_bus_args(plan.opts), plan.log_dir)
+    live = ["--foxglove", plan.foxglove] if plan.foxglove else []
     if plan.record:
         plan.record_path.parent.mkdir(parents=True, exist_ok=True)
-        live = ["--foxglove", plan.foxglove] if plan.foxglove else []
-        launcher.start("record", extra=["--out", str(plan.record_path), *live])
+        # --overwrite: plan_run has refused an existing --record FILE already (the default is replaced)
+        launcher.start("record", extra=["--out", str(plan.record_path), "--overwrite", *live])
+    elif live:  # --no-record --foxglove: the recorder process writing no file, the live view alone
+        launcher.start("record", extra=["--no-file", *live])
     launcher.start("world")
     hosts_mod.start_robots(launcher, plan.sc.robots.count, plan.per_process, plan.external)
     return launcher

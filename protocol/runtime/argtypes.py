@@ -44,6 +44,18 @@ def out_file(text: str) -> str:
     return text
 
 
+def refuse_existing(flag: str, path: str | Path | None, overwrite: bool, shown: str | None = None) -> None:
+    """A recording is the only copy of a run: like `ros2 bag record`, an output `path` that exists
+    is refused (one line, exit 2) unless `overwrite`. `shown` is the name the user gave, if the
+    file checked is another (the first part of a split recording)."""
+    if path and not overwrite and Path(path).exists():
+        from platoon_sim.protocol.errors import UserError
+
+        also = f" ({path} exists)" if shown is not None else ""
+        raise UserError(f"{flag} {shown if shown is not None else path}: the file exists{also} (a recording of "
+                        "an earlier run?); pass --overwrite to replace it, or name another file")
+
+
 def add_set_argument(p) -> None:
     """`--set KEY=VALUE`, the scenario override every scenario-taking command has."""
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 import sys
 import time
@@ -22,7 +23,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 
-from platoon_sim.protocol.runtime.argtypes import bounded
+from platoon_sim.protocol.errors import UserError
+from platoon_sim.protocol.runtime.argtypes import bounded, refuse_existing
 from platoon_sim.protocol.runtime.bus import Node, StopFlag
 from platoon_sim.protocol.runtime.options import BusOptions, add_bus_args, use_one_zenoh_thread, zenoh_log_to_stdout
 from platoon_sim.protocol.wire.keys import CONTRACT_VERSION
@@ -30,7 +32,7 @@ from platoon_sim.protocol.wire.limits import RunLimits
 from platoon_sim.protocol.runtime.shell import settle_memory, watch_coordinator
 from platoon_sim.recorder.formats import live_view
 from platoon_sim.recorder.completeness import missing_text
-from platoon_sim.recorder.record.split import SplitWriter
+from platoon_sim.recorder.record.split import SplitWriter, part_path
 from platoon_sim.recorder.record.writer import COMPRESSIONS, RecordingWriter
 from platoon_sim.recorder.record.recorder import Recorder, finite_number
 
@@ -180,7 +182,11 @@ def _expected_from_config(data: bytes) -> list[str]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of `platoon record`, the zenoh options among them."""
     add_bus_args(parser)
-    parser.add_argument("--out", "-o", required=True, metavar="FILE", help="MCAP file to write")
+    parser.add_argument("--out", "-o", default=None, metavar="FILE", help="MCAP file to write (required)")
+    parser.add_argument("--no-file", action="store_true",
+                        help="write no file, only serve --foxglove: the live view alone "
+                             "(what `platoon run --foxglove PORT --no-record` starts)")
+    parser.add_argument("--overwrite", action="store_true", help="replace FILE if it exists (else refused)")
     parser.add_argument("--no-config", action="store_true",
                         help="do not ask the coordinator for the scenario (record without it)")
     parser.add_argument("--config-timeout", type=float, default=30.0, metavar="S",
@@ -215,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
         if not quiet or file is sys.stderr:
             print(*parts, file=file or sys.stdout, flush=True)
 
-    out = Path(args.out)
+    out = _out_path(args)
     if out.parent and not out.parent.exists():
         print(f"error: cannot write {out}: directory {out.parent} does not exist", file=sys.stderr)
         return 2
@@ -238,6 +244,22 @@ def run(args: argparse.Namespace) -> int:
         return 1
     _say_end(proc, out, report, log)
     return 0
+
+
+def _out_path(args) -> Path:
+    """The file to write, checked (an existing one needs --overwrite); `os.devnull` for --no-file."""
+    split = args.split_duration or args.split_size
+    if args.no_file:
+        if args.foxglove is None or args.out or split:
+            raise UserError("--no-file writes no file: it serves the live view alone, so it takes "
+                            "--foxglove and neither --out nor --split-*")
+        args.compression = "none"  # nothing is kept: no CPU for compressing it
+        return Path(os.devnull)
+    if not args.out:
+        raise UserError("--out FILE is required (or --no-file with --foxglove for the live view alone)")
+    out = Path(args.out)
+    refuse_existing("--out", part_path(out, 1) if split else out, args.overwrite, str(out) if split else None)
+    return out
 
 
 def _open(args, out: Path, log) -> "RecorderProcess | int":
@@ -267,8 +289,11 @@ def _record(proc: "RecorderProcess", args, out: Path, stop: StopFlag, log) -> No
     watch_coordinator(proc.node, stop, lambda text: log(f"recorder: {text}", file=sys.stderr))
     proc.start()
     split = getattr(proc.writer, "paths", None) is not None  # a SplitWriter (perhaps inside a Tee)
-    log(f"recorder: writing {proc.writer.path if split else out}{' and further parts' if split else ''} "
-        f"(namespace {proc.node.opts.namespace}, {args.compression})")
+    if args.no_file:
+        log(f"recorder: live view only, writing no file (namespace {proc.node.opts.namespace})")
+    else:
+        log(f"recorder: writing {proc.writer.path if split else out}{' and further parts' if split else ''} "
+            f"(namespace {proc.node.opts.namespace}, {args.compression})")
     if proc.view is not None:
         log(f"recorder: live view for Foxglove on {proc.view.url}")
     if not args.no_config:
@@ -291,7 +316,8 @@ def _say_end(proc: "RecorderProcess", out: Path, report: dict, log) -> None:
     rec = proc.recorder
     counts = proc.writer.counts
     paths = getattr(proc.writer, "paths", None)
-    files = ", ".join(map(str, paths)) if paths is not None else str(out)
+    files = ", ".join(map(str, paths)) if paths is not None else "the live view (no file)" if \
+        out == Path(os.devnull) else str(out)
     log(f"recorder: {proc.writer.message_count} messages on {len(counts)} channels -> {files}")
     if rec.filtered:
         log(f"recorder: {rec.filtered} message(s) on channels not asked for (--topics/--exclude) left out")

@@ -133,13 +133,38 @@ def test_run_and_replay_served_live(tmp_path):
     _check(advertised, got, times, run.namespace + "r", duration)
 
 
+def test_live_view_without_recording(tmp_path):
+    """`--foxglove PORT --no-record`: the recorder process starts writing no file and serves the
+    live view alone; the run's table comes from what the coordinator saw live."""
+    fox = free_port()
+    duration = 3.0
+    run = Run(tmp_path, "paper-single", f"sim.duration={duration}", 'sim.mode="realtime"',
+              extra=("--foxglove", f"127.0.0.1:{fox}", "--no-record"))
+    want = {"/foxglove/tf", "/foxglove/robot_1/encoder_pose"}
+    try:
+        advertised, got, times = watch(fox, want)
+    finally:
+        code, result, err = run.wait(timeout=120)
+    assert code == 0, err + run.recorder_log()
+    _check(advertised, got, times, run.namespace, duration)
+    assert not run.mcap.exists() and not list(tmp_path.glob("*.mcap"))
+    assert "live view only, writing no file" in (run.logs / "record.log").read_text()
+    assert result["recording"] is None and result["robots"], result
+
+
+def test_foxglove_needs_the_recorder():
+    res = run_platoon("run", "paper-single", "--foxglove", "8765", "--attach", timeout=30)
+    assert res.returncode == 2 and "--attach starts none" in res.stderr and "Traceback" not in res.stderr
+
+
 @pytest.mark.parametrize("args, message", [
-    (["--no-record"], "--foxglove is served by the recorder"),
-    (["--attach"], "--attach starts none"),
+    (["--no-file"], "it serves the live view alone"),
+    (["--no-file", "--foxglove", "0", "--out", "x.mcap"], "neither --out"),
+    ([], "--out FILE is required"),
 ])
-def test_foxglove_needs_the_recorder(args, message):
-    res = run_platoon("run", "paper-single", "--foxglove", "8765", *args, timeout=30)
-    assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr
+def test_record_no_file_wants_foxglove_and_no_out(args, message):
+    res = run_platoon("record", *args, timeout=30)
+    assert res.returncode == 2 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
 
 
 def test_foxglove_bad_address():
