@@ -98,6 +98,12 @@ class RunSummary:
         """The gap a follower at speed v should keep: the spacing, plus h v for a time-gap policy."""
         return self.spacing + self.headway * max(v, 0.0) if self.headway else self.spacing
 
+    def gap(self, pred, r) -> tuple[float, float]:
+        """The gap of robot `r` to its predecessor `pred` along the predecessor's heading, and the
+        gap it should keep (the recorder's `/foxglove/robot_{id}/spacing_error` uses it too)."""
+        gap = (pred.x - r.x) * math.cos(pred.phi) + (pred.y - r.y) * math.sin(pred.phi)
+        return gap, self.desired_gap(r.v)
+
     def on_truth(self, msg: Truth) -> None:
         self.last_t = max(self.last_t, msg.t)
         by_id = {}
@@ -119,8 +125,8 @@ class RunSummary:
             pred = by_id.get(rid - 1)
             if pred is None:
                 continue
-            gap = (pred.x - r.x) * math.cos(pred.phi) + (pred.y - r.y) * math.sin(pred.phi)
-            err = abs(gap - self.desired_gap(r.v))
+            gap, desired = self.gap(pred, r)
+            err = abs(gap - desired)
             res = self.robots[rid]
             res.spacing_sq += err * err
             res.spacing_n += 1

@@ -6,6 +6,10 @@ schema names, timestamps = simulation time):
 - `NS/world/truth`   -> `/foxglove/tf` (`foxglove.FrameTransforms`, world -> robot_{id}/truth)
                         `/foxglove/scene` (`foxglove.SceneUpdate`: a box per robot, every
                         `scene_period` s of sim time and whenever the set of robots changes)
+                        `/foxglove/robot_{id}/spacing_error` (`platoon.SpacingError`, each
+                        follower's gap to robot id-1 minus the gap it should keep, as
+                        `platoon report` computes it, from `coordination_start` on; only once
+                        the scenario is known: `use_scenario`)
 - `NS/robot/{id}/state` (v1: `pose`) -> `/foxglove/tf` (world -> robot_{id}/encoder) and
                         `/foxglove/robot_{id}/encoder_pose` (`foxglove.PoseInFrame`)
 - `NS/camera/poses`  -> `/foxglove/tf` (world -> robot_{id}/camera) and
@@ -49,6 +53,20 @@ SCHEMAS: dict[str, dict] = {
     for name in ("FrameTransforms", "PoseInFrame", "SceneUpdate")
 }
 
+_STAMP = {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0},
+          "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}, "required": ["sec", "nsec"]}
+#: No Foxglove type holds one number with a stamp, so the spacing error has a small schema of its own.
+SCHEMAS["platoon.SpacingError"] = {
+    "title": "platoon.SpacingError", "type": "object",
+    "description": "A follower's spacing error, from the world's truth (the quantity of platoon report)",
+    "properties": {
+        "timestamp": _STAMP,
+        "error": {"type": "number", "description": "gap - desired [m]; negative: too close"},
+        "gap": {"type": "number", "description": "distance to the predecessor along its heading [m]"},
+        "desired": {"type": "number", "description": "the gap to keep: robots.spacing (+ h v for cacc) [m]"},
+        "predecessor": {"type": "integer", "description": "the id of the robot ahead"}},
+    "required": ["timestamp", "error", "gap", "desired", "predecessor"]}
+
 # ---------------------------------------------------------------------------- helpers
 
 #: Colours per robot id (matplotlib's tab10), the leader first.
@@ -83,6 +101,10 @@ def frame_id(rid: int, source: str) -> str:
 
 def pose_topic(rid: int, source: str) -> str:
     return f"{PREFIX}robot_{rid}/{source}_pose"
+
+
+def spacing_topic(rid: int) -> str:
+    return f"{PREFIX}robot_{rid}/spacing_error"
 
 
 # The per-step messages are filled into byte templates: the numbers of one pose go through
@@ -180,6 +202,13 @@ class FoxgloveDeriver:
         self._scene_template: tuple[tuple, bytes, int] | None = None  # (state, bytes with %s stamps, entities)
         self._encoder_ids: set[int] = set()
         self._handlers: dict[tuple[str, type], object] = {}
+        self.spacing = None  # the scenario's spacing policy (`use_scenario`): no spacing error without it
+
+    def use_scenario(self, sc) -> None:
+        """Derive the spacing errors too, with `sc`'s spacing, time gap and coordination start."""
+        from platoon_sim.analysis.summary import RunSummary
+
+        self.spacing = RunSummary.for_scenario(sc)
 
     def derive(self, key: str, msg: Message) -> list[Derived]:
         kind = type(msg)
@@ -228,6 +257,22 @@ class FoxgloveDeriver:
                 self._last_scene_t = t
                 self._scene_state = ((ids, tuple(r.active for r in robots)), set(self._encoder_ids))
                 out.append((TOPIC_SCENE, "foxglove.SceneUpdate", self._scene(t, robots)))
+        if self.spacing is not None and t >= self.spacing.coordination_start:
+            out += self._spacing_errors(t, robots)
+        return out
+
+    def _spacing_errors(self, t: float, robots) -> list[tuple[str, str, bytes]]:
+        by_id = {r.id: r for r in robots}
+        ns = sim_ns(t)
+        stamp = {"sec": ns // _BILLION, "nsec": ns % _BILLION}
+        out = []
+        for r in robots:
+            pred = by_id.get(r.id - 1)
+            if pred is not None:
+                gap, desired = self.spacing.gap(pred, r)
+                out.append((spacing_topic(r.id), "platoon.SpacingError", _enc.encode(
+                    {"timestamp": stamp, "error": gap - desired, "gap": gap, "desired": desired,
+                     "predecessor": pred.id})))
         return out
 
     def _scene(self, t: float, robots) -> bytes:

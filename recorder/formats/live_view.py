@@ -161,6 +161,18 @@ class Feed:
         self.deriver = FoxgloveDeriver(self.keys)
         self._types: dict[str, type | None] = {}
 
+    def use_scenario_of(self, path) -> None:
+        """The recording's stored scenario, if any: the spacing errors are then derived anew too."""
+        from platoon_sim.protocol.scenario.spec import from_json
+        from platoon_sim.recorder.read.reader import read_scenario
+
+        data = read_scenario(path)
+        try:
+            if data:
+                self.deriver.use_scenario(from_json(data))
+        except ValueError:  # an old or foreign scenario: no spacing errors
+            pass
+
     def __call__(self, key: str, log_ns: int, data: bytes) -> None:
         if key.startswith(("foxglove/", "/foxglove/")):
             return

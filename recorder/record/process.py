@@ -117,7 +117,10 @@ class RecorderProcess:
             cfg = None
         try:
             from platoon_sim.protocol.scenario.spec import from_json
-            self.recorder.limits = RunLimits.from_scenario(from_json(data))
+            sc = from_json(data)
+            self.recorder.limits = RunLimits.from_scenario(sc)
+            if self.recorder.deriver is not None:
+                self.recorder.deriver.use_scenario(sc)
         except ValueError:  # not a scenario we can read: record without range checks
             pass
         if self.recorder.limits is not None:  # a scenario we could read: its robots are known

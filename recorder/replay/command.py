@@ -242,6 +242,7 @@ def play(plan: ReplayPlan, node: Node) -> int:
     try:
         if plan.foxglove is not None:
             out.open_view(err)
+            out.feed.use_scenario_of(plan.files[0])
         timeline = Timeline(plan.rate, plan.first, paused=plan.start_paused)
         out.ahead = ReadAhead(lambda frm: merged(plan.sources, frm if frm is not None else plan.start_ns,
                                                  plan.end_ns), plan.loop)
