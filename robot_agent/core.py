@@ -11,6 +11,7 @@ directly.
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -20,8 +21,8 @@ from platoon_sim.protocol.scenario.spec import Scenario
 from platoon_sim.robot_agent.controller import tracking_error
 from platoon_sim.robot_agent.controllers import ControlInput, make_controller
 from platoon_sim.robot_agent.encoder import Encoder
-from platoon_sim.robot_agent.estimator import FrictionEstimator
-from platoon_sim.robot_agent.friction_map import FrictionMap, MapInbox
+from platoon_sim.robot_agent.estimator import SAMPLE_REL, FrictionEstimator
+from platoon_sim.robot_agent.friction_map import Carry, FrictionMap, MapInbox
 from platoon_sim.robot_agent.limiter import TorqueLimiter, clip
 from platoon_sim.robot_agent.odometry import Odometry, wrap_angle
 from platoon_sim.robot_agent.reference import Reference, ReferenceGenerator
@@ -93,6 +94,7 @@ class RobotCore:
         # estimator.shared_map: the limit follows the platoon's map of mu ahead of the robot
         self.map = (FrictionMap(sc.limiter.mu_nominal, est.map_radius, est.map_ttl, owner=robot_id,
                                 margin_others=est.map_margin) if est.shared_map else None)
+        self.carry = Carry(sc.limiter.mu_nominal, est.map_carry)
         self.inbox = MapInbox()
         self.outbox: list[FrictionObservation] = []
         self._odo_history: deque[tuple[float, float, float]] = deque(maxlen=200)  # (t, x, y) for the camera aid
@@ -174,18 +176,31 @@ class RobotCore:
         return cx + odo.x - then[1], cy + odo.y - then[2], odo.phi
 
     def _shared_mu(self, k: int, t: float, odo) -> float:
-        """Update the map (own new samples now, the others' when due) and read it ahead."""
+        """Update the map (own new samples now, the path marked since a slide on low
+        friction, the others' when due) and read it along the path of the stopping distance."""
         self._odo_history.append((t, odo.x, odo.y))
-        for ts, x, y, mu, sigma in self.estimator.take_accepted():
-            obs = FrictionObservation(step=k, t=ts, robot=self.robot_id, x=x, y=y, mu=mu, sigma=sigma)
-            self.map.add(obs)
-            self.outbox.append(obs)
+        x, y, phi = self.position(t, odo)
+        for ts, ox, oy, mu, sigma in self.estimator.take_accepted():
+            self._observe(FrictionObservation(step=k, t=ts, robot=self.robot_id, x=ox, y=oy, mu=mu, sigma=sigma))
+            self.carry.slid(mu, self.estimator.mean, x, y)
+        marked = self.carry.step(x, y)
+        if marked is not None:
+            self._observe(FrictionObservation(step=k, t=t, robot=self.robot_id, x=x, y=y, mu=marked,
+                                              sigma=SAMPLE_REL * self.scenario.limiter.mu_nominal))
         for obs in self.inbox.due(k):
             self.map.add(obs)
         if k % 100 == 0:
             self.map.expire(t)
-        x, y, phi = self.position(t, odo)
-        return self.map.mu_ahead(x, y, phi, self.scenario.estimator.map_lookahead, t)
+        v = abs(odo.v)
+        # stopping distance at the lowest mu known, on the arc the robot is turning on
+        stop = v * v / (2.0 * self.params.g * self.map.lowest())
+        curvature = odo.omega / odo.v if v > 0.05 else 0.0
+        heading = phi if odo.v >= 0 else phi + math.pi
+        return self.map.mu_ahead(x, y, heading, self.scenario.estimator.map_lookahead + stop, t, curvature)
+
+    def _observe(self, obs: FrictionObservation) -> None:
+        self.map.add(obs)
+        self.outbox.append(obs)
 
     # ------------------------------------------------------------------ inputs
     def on_camera(self, frame: CameraPoses) -> None:

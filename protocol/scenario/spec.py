@@ -204,9 +204,11 @@ class Estimator(_Section):
     map_ttl: float = 60.0  # s after which a measurement is forgotten (its weight falls to 0)
     map_lookahead: float = 0.3  # m ahead of the axle the limit looks for known low friction
     map_margin: float = 0.06  # other robots' measurements are used this much lower (relative): tyres differ
+    map_carry: float = 1.5  # m of its path a robot marks at the mu it measured, past its last slide on a patch
 
     RANGES = {"slip_threshold": "(0, 10]", "gain": "(0, 1]", "camera_window": "(0, 10]", "initial_mu": "[0, 2]",
-              "map_radius": "(0, 100]", "map_ttl": "(0, 86400]", "map_lookahead": "[0, 100]", "map_margin": "[0, 0.5]"}
+              "map_radius": "(0, 100]", "map_ttl": "(0, 86400]", "map_lookahead": "[0, 100]", "map_margin": "[0, 0.5]",
+              "map_carry": "[0, 100]"}
 
 
 class Motor(_Section):

@@ -123,18 +123,21 @@ def test_shared_map_on_the_spill(tmp_path, capsys):
         # nobody slides once the spill is known: a slide can only begin before the first measurement
         assert all(s < first_shared for s in starts), (rid, starts, first_shared)
     assert not shared.slipping[:, 2].any() and alone.slipping[:, 2].any()
-    # back to the nominal limit within 1 s of leaving the spill (its far edge, x = 2.6)
-    patch = load_scenario("spill").surface.patches[0]
-    nominal = load_scenario("spill").limiter.mu_nominal
+    # back to the nominal limit once the axle is past what the robots marked (their paths for
+    # estimator.map_carry past their slides, which were on the spill: its far edge, x = 2.6)
+    # and the radius the marks speak for
+    sc = load_scenario("spill-shared")
+    patch, nominal = sc.surface.patches[0], sc.limiter.mu_nominal
     for rid in (1, 2, 3):
         x = shared.x[: len(shared.mu_est[rid]), rid - 1]
         mu = shared.mu_est[rid]
-        left = int(np.flatnonzero(x > patch.x_max)[0])
         low = np.flatnonzero(mu < nominal * (1 - 1e-9))
         assert len(low), f"robot {rid} never lowered its limit"
-        back = low[-1] + 1
-        assert shared.t[back] - shared.t[left] < 1.0, (rid, shared.t[left], shared.t[back])
-        assert np.all(mu[back:] == nominal)
+        beyond = np.flatnonzero(x > patch.x_max + sc.estimator.map_carry + sc.estimator.map_radius)
+        if rid == 1:
+            assert len(beyond), "the leader drives well past the spill"
+        if len(beyond):
+            assert low[-1] < beyond[0] and np.all(mu[beyond[0]:] == nominal), rid
     # and the platoon finishes sooner than when each robot keeps its own low estimate
     assert _finished(shared) < _finished(alone) - 0.3, (_finished(shared), _finished(alone))
     out = tmp_path / "report"
