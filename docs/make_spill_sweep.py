@@ -48,9 +48,10 @@ def judge(slipping: np.ndarray, x: np.ndarray, first_obs: int | None) -> tuple[l
     return covered, len(episodes(slipping[:, 0]))
 
 
-def run(x_min: float, x_max: float, seed: int) -> list[dict]:
+def run(x_min: float, x_max: float, seed: int, sets: tuple[str, ...] = ()) -> list[dict]:
+    """Per robot of one run: slide time, episodes, time slid on covered floor (`judge`), where."""
     patch = f"surface.patches=[{{x_min={x_min},x_max={x_max},mu_s=0.12,mu_k=0.12}}]"
-    res = run_inprocess(load_scenario("spill-shared", [patch], seed=seed))
+    res = run_inprocess(load_scenario("spill-shared", [patch, *sets], seed=seed))
     slipping = res.trace["slipping"].reshape(len(res.trace["t"]), res.summary.n, -1).any(axis=2)
     x = res.trace["truth_pose"][:, :, 0]
     dt = res.summary.dt

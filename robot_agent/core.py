@@ -195,7 +195,7 @@ class RobotCore:
         # stopping distance at the lowest mu known, on the arc the robot is turning on
         stop = v * v / (2.0 * self.params.g * self.map.lowest())
         curvature = odo.omega / odo.v if v > 0.05 else 0.0
-        heading = phi if odo.v >= 0 else phi + math.pi
+        heading = phi + math.pi if odo.v < -0.05 else phi  # backwards only when clearly reversing
         return self.map.mu_ahead(x, y, heading, self.scenario.estimator.map_lookahead + stop, t, curvature)
 
     def _observe(self, obs: FrictionObservation) -> None:

@@ -202,7 +202,7 @@ class Estimator(_Section):
     shared_map: bool = False  # robots publish where they measured mu; the limit follows the shared map ahead of the robot
     map_radius: float = 0.5  # m around a measurement that it speaks for
     map_ttl: float = 60.0  # s after which a measurement is forgotten (its weight falls to 0)
-    map_lookahead: float = 0.3  # m ahead of the axle the limit looks for known low friction
+    map_lookahead: float = 0.3  # m ahead of the axle, on top of the stopping distance, the limit looks for known low friction
     map_margin: float = 0.06  # other robots' measurements are used this much lower (relative): tyres differ
     map_carry: float = 1.5  # m of its path a robot marks at the mu it measured, past its last slide on a patch
 
