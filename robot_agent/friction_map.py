@@ -8,18 +8,26 @@ was made instead:
 * an observation (`protocol.messages.FrictionObservation`, on the wire as it is) is one
   accepted slide sample: position (the robot's camera-aided axle position at the
   sample's time), mu, its standard deviation, who made it and when;
+* a robot that slid on floor below CARRY_BELOW x nominal also marks the path it drives on
+  from there at the mu it measured (`Carry`), for `estimator.map_carry` metres past its
+  last such slide: the patch it found at a speed change is crossed at constant speed,
+  which tells nothing, so without the marks the map would cover only a radius around
+  the slide;
 * every robot keeps a `FrictionMap` of its own observations and those the others publish
   (`NS/robot/{id}/friction`);
-* `mu_at(x, y, t)` combines the nominal mu (with the estimator's prior uncertainty, 20 %)
-  and the observations within `radius` of a point: an inverse-variance mean whose
-  observation weights fall linearly with distance (to 0 at `radius`) and with age (to 0
-  at `ttl`, when the entry is dropped), each value less a margin (3 % for the robot's own,
-  as its scalar estimate; `estimator.map_margin` for the others', whose tyres grip
+* `mu_at(x, y, t)` is the lowest of one blend per robot of the nominal mu (with the
+  estimator's prior uncertainty, 20 %) and that robot's observations within `radius`: an
+  inverse-variance mean whose observation weights fall linearly with distance (to 0 at
+  `radius`) and with age (to 0 at `ttl`, when the entry is dropped), of the observations
+  within CLUSTER_SIGMAS of the robot's lowest there (a sample across a patch's edge reads
+  high and must not pull the patch up), each value less a margin (3 % for the robot's
+  own, as its scalar estimate; `estimator.map_margin` for the others', whose tyres grip
   differently). One fresh sample outweighs the prior 44 to 1, so near a measurement the
-  map says what was measured, and it returns to the nominal value towards `radius`. So the estimate goes back up where nobody has measured low friction, and
+  map says what was measured, and it returns to the nominal value towards `radius`, and
   everywhere once the measurements have aged out;
-* `mu_ahead(pose, lookahead, t)` is the smallest of `mu_at` from the axle to `lookahead`
-  metres ahead along the heading: the limit comes down before the wheels reach a known
+* `mu_ahead(pose, lookahead, t, curvature)` is the smallest of `mu_at` from the axle to
+  `lookahead` metres along the arc being driven (the core passes the stopping distance
+  plus `estimator.map_lookahead`): the limit comes down before the wheels reach a known
   patch, and back up as soon as they have left it.
 
 No I/O: the robot's shell publishes the core's new observations and hands it the others'.

@@ -15,7 +15,7 @@ from platoon_sim.coordinator.inprocess import run_inprocess
 from platoon_sim.coordinator.scenarios import load_scenario
 from platoon_sim.protocol.wire.messages import FrictionObservation
 from platoon_sim.robot_agent.estimator import MARGIN_REL, PRIOR_REL
-from platoon_sim.robot_agent.friction_map import MAP_DELAY_STEPS, FrictionMap, MapInbox
+from platoon_sim.robot_agent.friction_map import MAP_DELAY_STEPS, Carry, FrictionMap, MapInbox
 from tests.helpers.runs import Recorded, Run, read_mcap
 
 NOMINAL = 0.24
@@ -66,6 +66,40 @@ def test_limit_looks_ahead_and_comes_back_behind():
     assert m.mu_ahead(1.5, 0.0, math.pi, ahead, 1.0) == NOMINAL  # facing away: the window is behind
     assert m.mu_ahead(2.0, 0.0, 0.0, ahead, 1.0) == pytest.approx(m.mu_at(2.0, 0.0, 1.0))
     assert m.mu_ahead(2.31, 0.0, 0.0, ahead, 1.0) == NOMINAL  # the axle has left it: the estimate goes back up
+
+
+def test_a_sample_across_the_edge_does_not_pull_the_patch_up():
+    """A robot's sample well above its lowest nearby (its force window half on the better
+    floor) is left out, and another robot's higher blend does not raise this one's."""
+    clean = FrictionMap(NOMINAL, radius=0.5, ttl=60.0, owner=2)
+    clean.add(obs(2.0, mu=0.12, robot=2))
+    edged = FrictionMap(NOMINAL, radius=0.5, ttl=60.0, owner=2)
+    for o in (obs(2.0, mu=0.12, robot=2), obs(2.05, mu=0.17, robot=2), obs(2.0, mu=0.15, robot=1)):
+        edged.add(o)
+    assert edged.mu_at(2.0, 0.0, 1.0) == pytest.approx(clean.mu_at(2.0, 0.0, 1.0), rel=1e-3)
+    near = FrictionMap(NOMINAL, radius=0.5, ttl=60.0, owner=2)
+    near.add(obs(2.0, mu=0.12, robot=2))
+    near.add(obs(2.0, mu=0.125, robot=2))  # within noise: both count
+    assert clean.mu_at(2.0, 0.0, 1.0) < near.mu_at(2.0, 0.0, 1.0) < NOMINAL
+
+
+def test_a_robot_marks_its_path_past_a_slide_on_low_friction():
+    carry = Carry(NOMINAL, length=1.0)
+    carry.slid(0.23, 0.23, 0.0, 0.0)  # near the nominal: not a patch
+    assert carry.step(0.5, 0.0) is None
+    carry.slid(0.12, 0.125, 0.0, 0.0)
+    marks = [(x, carry.step(x, 0.0)) for x in np.arange(0.0, 2.0, 0.01)]
+    at = [x for x, mu in marks if mu is not None]
+    assert all(mu == 0.12 for _, mu in marks if mu is not None)  # the lowest of mean and sample
+    assert at[0] == pytest.approx(0.05) and 0.95 <= at[-1] <= 1.06
+    assert all(0.049 < b - a < 0.061 for a, b in zip(at, at[1:]))
+
+
+def test_the_look_ahead_follows_the_arc_being_driven():
+    m = FrictionMap(NOMINAL, radius=0.1, ttl=60.0, owner=2)
+    m.add(obs(1.0, y=1.0))  # a quarter circle of radius 1 from (0, 0) heading +x ends here
+    assert m.mu_ahead(0.0, 0.0, 0.0, 1.6, 1.0, curvature=1.0) < NOMINAL
+    assert m.mu_ahead(0.0, 0.0, 0.0, 1.6, 1.0) == NOMINAL  # straight on misses it
 
 
 def test_inbox_order_does_not_depend_on_arrival():
