@@ -158,14 +158,14 @@ def test_pyproject_installs_every_package_under_one_name():
 
 MAX_MODULE_LINES = 450
 MAX_FUNCTION_LINES = 60
-EXEMPT = {"world.kernel"}  # the numba kernel: one compiled loop, kept whole for speed
+EXEMPT = {ROOT / "world" / "kernel.py"}  # the numba kernel: one compiled loop, kept whole for speed
 
 
 def test_modules_and_functions_stay_small():
     """A module has one job and a function one step of it; the numba kernel is the exception."""
     big = []
     for module, path in MODULES.items():
-        if module in EXEMPT:
+        if path in EXEMPT:
             continue
         text = path.read_text()
         if len(text.splitlines()) > MAX_MODULE_LINES:
