@@ -7,19 +7,10 @@ from pathlib import Path
 
 from platoon_sim.analysis.run_data import RunData, load_run
 from platoon_sim.analysis.stability import string_stability, string_table, string_verdict
-from platoon_sim.analysis.summary import results_table
+from platoon_sim.analysis.summary import make_console, results_table
 from platoon_sim.recorder.read.reader import RecordingError
 
 # ---------------------------------------------------------------------------- commands
-
-def make_console():
-    from rich.console import Console
-
-    console = Console()
-    if not console.is_terminal:
-        console = Console(width=120)
-    return console
-
 
 def default_out(path: str | Path) -> Path:
     p = Path(path)

@@ -6,6 +6,7 @@ import csv
 import json
 from pathlib import Path
 
+from platoon_sim.analysis.summary import make_console
 from platoon_sim.protocol.errors import UserError
 
 #: (column of points.csv, header, scale, format) shown in the table
@@ -48,7 +49,6 @@ def study_table(points: list[dict[str, str]], varied: list[str], title: str):
 
 def print_study(out: Path | None, study=None) -> None:
     """The table of `study` (just run) or of the study in folder `out`."""
-    from rich.console import Console
 
     from platoon_sim.analysis import study_results as res
 
@@ -64,7 +64,7 @@ def print_study(out: Path | None, study=None) -> None:
         if meta.get("status") != "complete":
             print(f"note: the study in {out} is {meta.get('status')} ({meta['done']} of {runs} runs)")
     title = f"study of {name}: {runs} runs, {len(points)} points"
-    Console(width=None if Console().is_terminal else 170).print(study_table(points, varied, title))
+    make_console(170).print(study_table(points, varied, title))
 
 
 def write_plots(out: Path) -> list[Path]:

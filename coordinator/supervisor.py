@@ -9,6 +9,7 @@ import time
 import zenoh
 
 from platoon_sim.analysis.summary import RunSummary
+from platoon_sim.coordinator import hosts as hosts_mod
 from platoon_sim.coordinator.ending import SummaryGate
 from platoon_sim.protocol.runtime.bus import Node
 from platoon_sim.protocol.scenario import spec as scenario_mod
@@ -265,6 +266,7 @@ def supervise(coord: Coordinator, sc, launcher, stop, console, quiet: bool) -> b
     that die. Returns whether the run was interrupted before its end."""
     bar = progress_bar(console, quiet)  # made before the start: the first steps are a burst
     kills = [(w.start, w.robot) for w in FaultSchedule.of(sc).of_kind("kill")]
+    children = {c.name: c for c in launcher.children} if launcher else {}  # fixed once the run started
     hosts_gone: set[str] = set()
     node = coord.node
     coord.control("start")
@@ -283,7 +285,7 @@ def supervise(coord: Coordinator, sc, launcher, stop, console, quiet: bool) -> b
                 step, t = coord.step, coord.t
             progress.update(task, completed=step, simt=f"t={t:6.2f}/{sc.sim.duration:g} s")
             if launcher:
-                _inject_kills(kills, t, step, launcher, node)
+                _inject_kills(kills, t, step, children, node)
                 _check_children(coord, launcher, hosts_gone, stop, console)
         coord.take_summary(time.monotonic() + 1.0)  # one that came last: past its settling
         progress.update(task, completed=min(coord.step, sc.sim.steps))
@@ -294,9 +296,8 @@ def supervise(coord: Coordinator, sc, launcher, stop, console, quiet: bool) -> b
     return bool(stop) and not coord.complete.is_set()
 
 
-def _inject_kills(kills: list, t: float, step: int, launcher, node: Node) -> None:
+def _inject_kills(kills: list, t: float, step: int, children: dict, node: Node) -> None:
     """The scenario's `kill` faults that are due: SIGKILL of the robot's own process."""
-    children = {c.name: c for c in launcher.children}
     while kills and kills[0][0] <= t:
         _, rid = kills.pop(0)
         c = children.get(f"robot {rid}")
@@ -307,8 +308,6 @@ def _inject_kills(kills: list, t: float, step: int, launcher, node: Node) -> Non
 
 def _check_children(coord: Coordinator, launcher, hosts_gone: set[str], stop, console) -> None:
     """A world or recorder that died ends the run; a robot host that died is named once."""
-    from platoon_sim.coordinator import hosts as hosts_mod
-
     for c in launcher.exited():
         if c.role in ("world", "record") and c.name not in coord.crashed_services:
             coord.crashed_services.append(c.name)

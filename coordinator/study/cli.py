@@ -9,6 +9,7 @@ import signal
 import sys
 from pathlib import Path
 
+from platoon_sim.analysis.summary import make_console
 from platoon_sim.protocol import jsonout
 from platoon_sim.protocol.runtime.argtypes import add_set_argument, bounded, folder
 
@@ -107,7 +108,6 @@ def _num(cell: str) -> float:
 
 def print_grid(study) -> None:
     """The table of a plain grid (one run per point): the worst robot of each run."""
-    from rich.console import Console
     from rich.table import Table
 
     rows = [(r.run.overrides, study.rows[r.run.index]) for r in study.runs]
@@ -133,5 +133,5 @@ def print_grid(study) -> None:
             else:
                 cells += ["-", "-"]
         table.add_row(*cells)
-    Console(width=None if Console().is_terminal else 170).print(table)
+    make_console(170).print(table)
     return 0
