@@ -14,12 +14,11 @@ import json
 import os
 import socket
 import subprocess
-import sys
 import tempfile
 from functools import partial
 from pathlib import Path
 
-from platoon_sim.coordinator.harness import free_port
+from platoon_sim.coordinator.harness import free_port, run_command
 
 RUN_TIMEOUT = 3600.0  # s of wall time for one `platoon run`
 
@@ -62,9 +61,9 @@ def process_row(payload: bytes, out: str | None = None) -> dict:
     with tempfile.TemporaryDirectory(prefix="platoon-sweep-") as tmp:
         scenario = Path(tmp) / f"{data.get('name', 'run')}.toml"
         scenario.write_text(toml_text(data), encoding="utf-8")
-        argv = [sys.executable, "-m", "platoon_sim.coordinator.cli", "run", str(scenario), "--listen", f"tcp/127.0.0.1:{port}",
-                "--namespace", f"sweep{port}x{key}", "--record", str(mcap), "--log-dir", f"{tmp}/logs",
-                "--quiet", "--json"]
+        # --overwrite (in run_command): a run Dask reschedules after its worker died may find
+        # the file the first attempt began
+        argv = run_command(str(scenario), f"tcp/127.0.0.1:{port}", f"sweep{port}x{key}", mcap, Path(tmp) / "logs")
         try:
             proc = subprocess.run(argv, capture_output=True, text=True, timeout=RUN_TIMEOUT)
         except subprocess.TimeoutExpired:
