@@ -13,7 +13,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -22,14 +21,9 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from platoon_sim.coordinator.launcher import terminate
+from platoon_sim.coordinator.outputs import free_port
 
 STOP_GRACE = 20.0  # s for `platoon run` to stop its children after SIGINT (it gives them 15 s)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_for(predicate, timeout: float, interval: float = 0.02):
