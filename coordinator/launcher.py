@@ -72,11 +72,12 @@ class Launcher:
         from platoon_sim.protocol.runtime.argtypes import format_ids
 
         args = [sys.executable, "-m", "platoon_sim.coordinator.cli", role, *extra, *self.bus_args]
+        label = format_ids(list(ids)) if ids else ""
         if role == "robot":
             args += ["--id", str(rid)]
         elif role == "robot-host":
-            args += ["--ids", format_ids(list(ids))]
-        name = f"{role}-{rid}" if role == "robot" else f"{role}-{format_ids(list(ids))}" if ids else role
+            args += ["--ids", label]
+        name = f"{role}-{rid}" if role == "robot" else f"{role}-{label}" if ids else role
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "w", opener=lambda path, flags: os.open(path, flags, 0o600))
         env = dict(os.environ, PYTHONUNBUFFERED="1", PLATOON_PARENT_PID=str(os.getpid()))  # protocol/orphans.py
