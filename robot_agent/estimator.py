@@ -232,9 +232,14 @@ class FrictionEstimator:
     def _evaluate(self, t_end: float) -> SlipEval | None:
         """Slip of each wheel over the camera window ending at t_end (plain floats: ~10
         frames, once per frame; numpy's per-call overhead would be most of the cost)."""
-        enc_t0 = self._enc[0][0]
-        lo = t_end - self.camera_window - 1e-9
-        frames = [f for f in self._cam if lo <= f[0] <= t_end and f[0] >= enc_t0]
+        lo = max(t_end - self.camera_window - 1e-9, self._enc[0][0])
+        frames = []  # the window's frames, scanned from the newest end (2 s of history are kept)
+        for f in reversed(self._cam):
+            if f[0] < lo:
+                break
+            if f[0] <= t_end:
+                frames.append(f)
+        frames.reverse()
         if len(frames) < MIN_FRAMES or frames[-1][0] - frames[0][0] < 0.5 * self.camera_window:
             return None
         n = len(frames)
@@ -282,10 +287,16 @@ class FrictionEstimator:
     def _threshold(self, ev: SlipEval) -> float:
         return max(self.threshold, NOISE_SIGMAS * ev.sigma)
 
-    def mean_force(self, t0: float, t1: float, wheel: int) -> tuple[float, float] | None:
+    def _rows(self, t0: float, t1: float) -> list[list[float]]:
+        """The encoder rows of a force window [t0, t1]."""
+        return [e for e in self._enc_since(t0 - 1e-9, inclusive=True) if e[0] <= t1 + 1e-9]
+
+    def mean_force(self, t0: float, t1: float, wheel: int, rows: list[list[float]] | None = None,
+                   with_rms: bool = True) -> tuple[float, float | None] | None:
         """Mean longitudinal ground force on a wheel (0 right, 1 left) over [t0, t1] [N],
-        and the rms residual of the fit in counts (about 0.3 when the force was constant)."""
-        rows = [e for e in self._enc_since(t0 - 1e-9, inclusive=True) if e[0] <= t1 + 1e-9]
+        and the rms residual of the fit in counts (about 0.3 when the force was constant;
+        None unless `with_rms`: only a slide needs it). `rows`: `_rows(t0, t1)` if known."""
+        rows = self._rows(t0, t1) if rows is None else rows
         if len(rows) < 6:
             return None
         ts = [e[0] for e in rows]
@@ -303,6 +314,8 @@ class FrictionEstimator:
             omega += acc * h
             psi.append(theta[i] - G)
         c2, c1, c0 = _quadratic_fit(ts, psi)
+        if not with_rms:
+            return -2.0 * c2 * self.I_wy / self.r, None
         tm = sum(ts) / len(ts)
         resid = [p - (c2 * (t - tm) ** 2 + c1 * (t - tm) + c0) for t, p in zip(ts, psi)]
         rms = math.sqrt(sum(r * r for r in resid) / len(resid)) / self.rad_per_count
@@ -313,22 +326,31 @@ class FrictionEstimator:
         m = self.edge_margin
         t1 = last.t - m
         t0 = t1 - self.force_window
-        window = [e for e in self._evals if e.t >= t0 - m - 1e-9]
+        since = t0 - m - 1e-9
+        window = []  # the evaluations since `since`, scanned from the newest end
+        for e in reversed(self._evals):
+            if e.t < since:
+                break
+            window.append(e)
+        window.reverse()
         if len(window) < 3 or window[-1].t - window[0].t < 0.5 * (self.force_window + 2 * m):
             self.sliding = (False, False)
             return
         flags = []
+        thr = [self._threshold(e) for e in window]
+        rows = None  # the force window's encoder rows, read once for both wheels
         for wheel in (0, 1):
             slips = [e.slip_r if wheel == 0 else e.slip_l for e in window]
             moving = all(e.moving_r if wheel == 0 else e.moving_l for e in window)
-            thr = [self._threshold(e) for e in window]
             sgn = 1.0 if slips[-1] > 0 else -1.0
             sliding = moving and all(sl * sgn > th for sl, th in zip(slips, thr))
             rolling = moving and all(abs(sl) < 0.5 * th for sl, th in zip(slips, thr))
             flags.append(sliding)
             if not (sliding or rolling):
                 continue
-            fit = self.mean_force(t0, t1, wheel)
+            if rows is None:
+                rows = self._rows(t0, t1)
+            fit = self.mean_force(t0, t1, wheel, rows, with_rms=sliding)
             if fit is None:
                 continue
             F, rms = fit

@@ -80,6 +80,28 @@ class PiecewiseLinear:
         slope = (ys[i + 1] - ys[i]) / (ts[i + 1] - ts[i])
         return self._cum[i] + ys[i] * h + 0.5 * slope * h * h
 
+    def antiderivatives(self, times: list[float]) -> list[float]:
+        """`antiderivative` at each of the increasing `times`, to the bit, with one search
+        for the first and a walk for the rest (the reference's substeps, 5 a step)."""
+        ts, ys, cum = self.t, self.y, self._cum
+        last = len(ts) - 1
+        out = []
+        i = -1
+        for t in times:
+            if t <= ts[0]:
+                out.append(ys[0] * (t - ts[0]))
+            elif t >= ts[-1]:
+                out.append(cum[-1] + ys[-1] * (t - ts[-1]))
+            else:
+                if i < 0 or ts[i] > t:
+                    i = bisect.bisect_right(ts, t) - 1
+                while i + 1 < last and ts[i + 1] <= t:
+                    i += 1
+                h = t - ts[i]
+                slope = (ys[i + 1] - ys[i]) / (ts[i + 1] - ts[i])
+                out.append(cum[i] + ys[i] * h + 0.5 * slope * h * h)
+        return out
+
     def integral(self, a: float, b: float) -> float:
         return self.antiderivative(b) - self.antiderivative(a)
 
@@ -107,13 +129,10 @@ class VelocityProfile:
             return x, y, phi
         n = max(1, math.ceil((t1 - t0) / MAX_SUBSTEP - 1e-9))
         h = (t1 - t0) / n
-        V, W = self.v.antiderivative, self.omega.antiderivative
-        s_a, th_a = V(t0), W(t0)  # each substep boundary's integrals computed once, not twice
+        times = [t0] + [t0 + (i + 1) * h for i in range(n)]
+        s, th = self.v.antiderivatives(times), self.omega.antiderivatives(times)
         for i in range(n):
-            b = t0 + (i + 1) * h
-            s_b, th_b = V(b), W(b)
-            x, y, phi = arc_step(x, y, phi, s_b - s_a, th_b - th_a)
-            s_a, th_a = s_b, th_b
+            x, y, phi = arc_step(x, y, phi, s[i + 1] - s[i], th[i + 1] - th[i])
         return x, y, phi
 
 
