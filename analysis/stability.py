@@ -71,9 +71,13 @@ def string_stability(summary: RunSummary) -> StringStability | None:
     followers = [r for rid, r in sorted(summary.robots.items()) if rid >= 2 and r.spacing_n]
     if len(followers) < 2:
         return None
-    mx = [r.spacing_max for r in followers]
-    rms = [r.spacing_rms for r in followers]
-    return StringStability([r.id for r in followers], mx, rms, _ratio_list(mx), _ratio_list(rms))
+    return stability_of([r.id for r in followers], [r.spacing_max for r in followers],
+                        [r.spacing_rms for r in followers])
+
+
+def stability_of(ids: list[int], max_error: list[float], rms_error: list[float]) -> StringStability:
+    """The string numbers of followers `ids` (in string order) from their error norms."""
+    return StringStability(ids, max_error, rms_error, _ratio_list(max_error), _ratio_list(rms_error))
 
 
 def string_table(ss: StringStability, title: str):

@@ -5,8 +5,8 @@ positions (the bundled 1.2-2.6 m among them) x seeds 1-6. Per position and robot
 time it slid (min-max over the seeds), its slide episodes (gaps under 0.1 s merged), where
 along x the slides happened, and the two things the map is for (`judge`): slides of a
 follower on floor a robot ahead of it had crossed after the platoon's first measurement of
-the patch, and the leader's slide episodes on the patch. Prints a markdown table
-(docs/results.md, "A spill the limit does not know about").
+the patch, and the leader's slide episodes on the patch. Prints the markdown table
+of docs/results.md, "A spill the limit does not know about" (docs/make_results.py writes it there).
 Rerun:  .venv/bin/python docs/make_spill_sweep.py  (~30 s)
 """
 from __future__ import annotations
@@ -65,10 +65,10 @@ def run(x_min: float, x_max: float, seed: int, sets: tuple[str, ...] = ()) -> li
     return rows
 
 
-def main() -> None:
-    print("| spill x [m] | robot | slid [s], seeds 1-6 | episodes | on floor a robot ahead had crossed [s] "
-          "| where it slid, x [m] (seed 1) |")
-    print("| --- | --- | --- | --- | --- | --- |")
+def table() -> str:
+    """The markdown table of docs/results.md (its block `spill-sweep`)."""
+    lines = ["| spill x [m] | robot | slid [s], seeds 1-6 | episodes | on floor a robot ahead had crossed [s] "
+             "| where it slid, x [m] (seed 1) |", "| --- | --- | --- | --- | --- | --- |"]
     for x_min, x_max in POSITIONS:
         per_seed = [run(x_min, x_max, seed) for seed in SEEDS]
         for i in range(len(per_seed[0])):
@@ -76,8 +76,13 @@ def main() -> None:
             eps = [r[i]["episodes"] for r in per_seed]
             cov = max(r[i]["covered"] for r in per_seed)
             where = ", ".join(f"{a:.2f}-{b:.2f}" for a, b in per_seed[0][i]["where"]) or "-"
-            print(f"| {x_min}-{x_max} | {i + 1} | {min(slides):.2f}-{max(slides):.2f} | "
-                  f"{min(eps)}-{max(eps)} | {'-' if i == 0 else f'{cov:.2f}'} | {where} |", flush=True)
+            lines.append(f"| {x_min}-{x_max} | {i + 1} | {min(slides):.2f}-{max(slides):.2f} | "
+                         f"{min(eps)}-{max(eps)} | {'-' if i == 0 else f'{cov:.2f}'} | {where} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    print(table(), end="")
 
 
 if __name__ == "__main__":
