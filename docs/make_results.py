@@ -112,8 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"make_results: no block named {', '.join(unknown)}", file=sys.stderr)
         return 2
-    text = args.doc.read_text()
     blocks = fresh(names, args.inprocess, plots=not args.check)
+    text = args.doc.read_text()  # read after the runs: the prose may have been edited meanwhile
     if args.check:
         bad = rd.differing(text, blocks)
         for name in bad:

@@ -4,10 +4,12 @@ floor whose grip is above that, and the limit needs safety < 1 to hold on a floo
 at mu_nominal. In-process runs of the 15 s scenario on a uniform floor, identical tyres."""
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from platoon_sim.coordinator.inprocess import run_inprocess
 from platoon_sim.coordinator.scenarios import load_scenario
+from platoon_sim.robot_agent.reference import VelocityProfile
 
 EXACT = ["surface.variation=0", "surface.wheel_grip_spread=0"]
 
@@ -28,3 +30,38 @@ def test_curve_circle_keeps_a_margin_below_the_circle():
 def test_no_slip_holds_down_to_safety_times_the_nominal_grip(mu, slips):
     """0.97 x 0.24 = 0.2328: a floor above it keeps every wheel rolling, one below does not."""
     assert (_slip(f"surface.mu_s={mu}", f"surface.mu_k={mu}") > 0.0) is slips
+
+
+def _planned_path(sc, dt: float = 0.01) -> np.ndarray:
+    """The leader's planned path: the profile integrated from its start pose (the arcs and
+    straights of the scenario), as a polyline."""
+    prof = VelocityProfile.from_scenario(sc)
+    pose, out = sc.robots.start_poses()[0], []
+    for k in range(int(round(sc.sim.duration / dt)) + 1):
+        out.append(pose[:2])
+        pose = prof.advance(pose, k * dt, (k + 1) * dt)
+    return np.array(out)
+
+
+def _distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance of each point from the polyline."""
+    a, d = path[:-1], np.diff(path, axis=0)
+    rel = points[:, None, :] - a[None, :, :]
+    u = np.clip(np.einsum("pki,ki->pk", rel, d) / np.maximum(np.einsum("ki,ki->k", d, d), 1e-18), 0.0, 1.0)
+    return np.hypot(*(rel - u[..., None] * d).transpose(2, 0, 1)).min(axis=1)
+
+
+@pytest.mark.xfail(strict=True, reason="known defect (docs/results.md, 'Why a smaller circle loses the "
+                   "path'): the lateral share of the demanded torques leaves no force to turn with")
+def test_a_smaller_circle_slows_the_turn_instead_of_losing_the_path():
+    """With safety 0.9 the limit leaves less longitudinal force in the turn, and the leader
+    should still turn with it: no wheel slips and it stays within a few cm of its planned
+    arcs (the arcs begin with a step in curvature that no bounded force follows exactly:
+    3.7 cm at the bundled 0.97). Today it goes straight off the first arc, 1.8 m off its
+    path; strict, so the fix has to remove the mark."""
+    sc = load_scenario("curve-circle", ["limiter.safety=0.9"])
+    res = run_inprocess(sc)
+    assert not res.trace["slipping"].any()
+    off = _distance(res.trace["truth_pose"][:, 0, :2], _planned_path(sc))
+    assert off.max() < 0.07, f"the leader left its path by {off.max():.3f} m"
+

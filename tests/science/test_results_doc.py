@@ -1,12 +1,13 @@
 """docs/results.md holds no stale figure: its generated tables are what a fresh run gives.
 
 Reruns the cheap `single` table (paper-single and paper-single-unlimited, in-process: the
-same figures as the distributed runs the document is made from) through
-docs/make_results.py --check, and shows that --check names a tampered table without
+same figures as the distributed runs the document is made from) with docs/make_results.py,
+compares it with the document, and shows that --check names a tampered table without
 writing anything.
 """
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -20,34 +21,45 @@ SCRIPT = ROOT / "docs" / "make_results.py"
 DOC = ROOT / "docs" / "results.md"
 
 
-def _check(doc: Path, *blocks: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(SCRIPT), "--check", "--inprocess", "--doc", str(doc), *blocks],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+@pytest.fixture(scope="module")
+def make_results():
+    spec = importlib.util.spec_from_file_location("make_results", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-def test_every_block_of_the_document_has_a_renderer():
-    names = set(rd.blocks(DOC.read_text()))
-    assert names == set(rd.BLOCKS) | {"drift-fit", "spill-sweep"}
-    assert all(body.strip() for body in rd.blocks(DOC.read_text()).values()), "an empty generated block"
+@pytest.fixture(scope="module")
+def fresh_single(make_results) -> dict[str, str]:
+    return make_results.fresh(["single"], all_inprocess=True, plots=False)
 
 
-def test_the_single_robot_table_is_what_a_fresh_run_gives():
-    out = _check(DOC, "single")
-    assert out.returncode == 0, out.stdout + out.stderr[-2000:]
+def test_every_block_of_the_document_has_a_renderer(make_results):
+    found = rd.blocks(DOC.read_text())
+    assert set(found) == set(rd.BLOCKS) | set(make_results.SPECIAL)
+    assert all(body.strip() for body in found.values()), "an empty generated block"
 
 
-def test_check_names_a_tampered_table_and_writes_nothing(tmp_path):
+def test_the_single_robot_table_is_what_a_fresh_run_gives(fresh_single):
+    assert rd.differing(DOC.read_text(), fresh_single) == []
+
+
+def test_check_names_a_tampered_table_and_writes_nothing(make_results, fresh_single, tmp_path, monkeypatch, capsys):
     text = DOC.read_text()
     body = rd.blocks(text)["single"]
-    assert "0.66 s" in body or "s, up to" in body
     tampered = rd.replace(text, {"single": body.replace("never", "0.01 s", 1)})
     assert tampered != text
     doc = tmp_path / "results.md"
     doc.write_text(tampered)
-    out = _check(doc, "single")
-    assert out.returncode == 1
-    assert "block single differs" in out.stdout
+    monkeypatch.setattr(make_results, "fresh", lambda *a, **k: fresh_single)  # the runs are done once, above
+    assert make_results.main(["--check", "--inprocess", "--doc", str(doc), "single"]) == 1
+    assert capsys.readouterr().out == "block single differs from a fresh run\n"
     assert doc.read_text() == tampered
+    doc.write_text(text)
+    assert make_results.main(["--check", "--inprocess", "--doc", str(doc), "single"]) == 0
+    doc.write_text(tampered)
+    assert make_results.main(["--inprocess", "--doc", str(doc), "single"]) == 0
+    assert doc.read_text() == text, "rewriting the block puts the fresh figures back"
 
 
 def test_replace_and_differing_work_on_the_markers():
@@ -61,7 +73,7 @@ def test_replace_and_differing_work_on_the_markers():
         rd.replace(text, {"z": "q\n"})
 
 
-def test_an_unknown_block_is_one_line_and_exit_2(tmp_path):
+def test_an_unknown_block_is_one_line_and_exit_2():
     out = subprocess.run([sys.executable, str(SCRIPT), "--check", "no-such-block"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
