@@ -27,7 +27,12 @@ run: $(STAMP)
 	@echo "recordings: $(RUNS)/paper-platoon.mcap, $(RUNS)/paper-platoon-unlimited.mcap"
 	@echo "plots: $(RUNS)/paper-platoon-report/ (platoon report FILE for the other); open a .mcap in Foxglove; docs/results.md compares with the paper"
 
-test: $(STAMP)
+# the npm reference client of the Foxglove protocol, for tests/recorder/test_foxglove_npm_client.py (docs/install.md)
+JS := tests/recorder/js
+$(JS)/node_modules/.package-lock.json: $(JS)/package-lock.json
+	npm ci --no-audit --no-fund --prefix $(JS)
+
+test: $(STAMP) $(JS)/node_modules/.package-lock.json
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
@@ -38,4 +43,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/recorder_throughput.py $(RUNS)/bench-recorder-input.mcap
 
 clean:
-	rm -rf $(VENV) $(RUNS) .pytest_cache
+	rm -rf $(VENV) $(RUNS) .pytest_cache $(JS)/node_modules

@@ -11,6 +11,10 @@ server, fed with the same JSON channels, schemas and log times as the recording.
   (`world/summary`) still reaches a client that subscribes when it is advertised.
   `close()` says "ended" in Foxglove's status bar, gives late subscribers `CLOSE_GRACE`
   seconds, then stops the server (a WebSocket close frame to every client).
+- With `playback=(first_ns, last_ns, on_request)` (a replay) the server also advertises
+  Foxglove's playback control over that time range: the app's timeline then pauses, plays,
+  seeks and sets the speed through `on_request(play, speed, seek_ns) -> (status, t_ns, speed)`,
+  and `playback_state(...)` tells every client where the replay is when it changes otherwise.
 - `Tee(writer, view)`: a recording writer that also shows what it writes (the recorder).
 - `Feed(view, namespace)`: wire messages as they are replayed, shown with the derived
   `/foxglove/*` channels made anew (the replay).
@@ -55,7 +59,7 @@ def add_argument(parser: argparse.ArgumentParser) -> None:
 class LiveView:
     """A Foxglove WebSocket server showing JSON channels; thread-safe as the SDK is."""
 
-    def __init__(self, host: str, port: int, name: str = "platoon-sim"):
+    def __init__(self, host: str, port: int, name: str = "platoon-sim", playback=None):
         import foxglove
         from foxglove.websocket import Capability, ServerListener
 
@@ -64,9 +68,13 @@ class LiveView:
         self._channels: dict[str, object] = {}
         self._latest: dict[str, tuple[bytes, int]] = {}  # topic -> its newest (data, log_ns): the latch
         self._time = -1
+        caps, extra = [Capability.Time], {}
+        if playback is not None:  # (first_ns, last_ns, on_request): the SDK adds Capability.PlaybackControl
+            extra["playback_time_range"] = (max(0, int(playback[0])), max(0, int(playback[1])))
         self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
-                                            capabilities=[Capability.Time],
-                                            server_listener=_latch(ServerListener, self))
+                                            capabilities=caps, **extra,
+                                            server_listener=_listener(ServerListener, self,
+                                                                      playback[2] if playback else None))
         self.host, self.port = host, self.server.port
 
     @property
@@ -91,6 +99,25 @@ class LiveView:
             self._time = log_ns
             self.server.broadcast_time(self._time)
 
+    def rewind(self, log_ns: int) -> None:
+        """The replay seeked: the server's time jumps to `log_ns`, backwards too."""
+        self._time = max(0, int(log_ns))
+        self.server.broadcast_time(self._time)
+
+    def playback_state(self, status: str, log_ns: int, speed: float, did_seek: bool = False,
+                       request_id: str | None = None):
+        """The SDK's PlaybackState for `status` ("playing", "paused", "done"); broadcast to every
+        client unless it answers a request (`request_id`), which the SDK sends back itself."""
+        from foxglove.websocket import PlaybackState, PlaybackStatus
+
+        kind = {"playing": PlaybackStatus.Playing, "paused": PlaybackStatus.Paused,
+                "done": PlaybackStatus.Ended}[status]
+        state = PlaybackState(status=kind, current_time=max(0, int(log_ns)), playback_speed=float(speed),
+                              did_seek=did_seek, request_id=request_id)
+        if request_id is None:
+            self.server.broadcast_playback_state(state)
+        return state
+
     def send_latest(self, topic: str, client_id: int) -> None:
         """The channel's latest message again, to one client (that just subscribed)."""
         latest, channel = self._latest.get(topic), self._channels.get(topic)
@@ -108,16 +135,26 @@ class LiveView:
             pass
 
 
-def _latch(base: type, view: LiveView):
+def _listener(base: type, view: LiveView, on_playback):
     """The SDK's server listener (a subclass of its `ServerListener`, imported only here): a new
     subscription gets the channel's latest message, sent from a thread of its own rather than
-    from inside the SDK's callback."""
+    from inside the SDK's callback; a playback request from Foxglove's timeline goes to
+    `on_playback`, whose answer is the state the SDK sends back."""
+    from foxglove.websocket import PlaybackCommand
 
-    class Latch(base):
+    class Listener(base):
         def on_subscribe(self, client, channel) -> None:
             threading.Thread(target=view.send_latest, args=(channel.topic, client.id), daemon=True).start()
 
-    return Latch()
+        def on_playback_control_request(self, request):
+            if on_playback is None:
+                return None
+            play = request.playback_command == PlaybackCommand.Play
+            status, t_ns, speed = on_playback(play, request.playback_speed, request.seek_time)
+            return view.playback_state(status, t_ns, speed, did_seek=request.seek_time is not None,
+                                       request_id=request.request_id or "")
+
+    return Listener()
 
 
 class Tee:

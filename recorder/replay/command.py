@@ -247,9 +247,9 @@ def play(plan: ReplayPlan, node: Node) -> int:
         out.ahead = ReadAhead(lambda frm: merged(plan.sources, frm if frm is not None else plan.start_ns,
                                                  plan.end_ns), plan.loop)
         progress, task = _progress(err, plan)
-        player = Player(
+        player = out.player = Player(
             out.ahead, timeline, out.publish, plan.first, plan.last, _period_ns(plan.files[0]),
-            status=lambda msg: out.status_pub.put(codec.encode(msg)),
+            status=out.status, on_seek=out.view.rewind if out.view is not None else None,
             clock=(lambda msg: out.clock_pub.put(codec.encode(msg))) if out.clock_pub is not None else None,
             clock_hz=plan.clock_hz,
             progress=lambda log, n: progress.update(
@@ -298,16 +298,34 @@ class _Outputs:
         self.status_pub = node.publisher(control.status_key(plan.control_ns))  # undeclared by node.close()
         self.clock_pub = node.publisher(f"{plan.control_ns}/sim/clock") if plan.clock_hz is not None else None
         self.control_ns, self.foxglove, self.quiet = plan.control_ns, plan.foxglove, plan.quiet
-        self.view = self.feed = self.keyboard = self.ahead = None
+        self.range = (plan.first, plan.last)
+        self.view = self.feed = self.keyboard = self.ahead = self.player = None
 
     def open_view(self, err: Console) -> None:
         try:
-            self.view = live_view.LiveView(*self.foxglove)
+            self.view = live_view.LiveView(*self.foxglove, playback=(*self.range, self.on_playback))
         except RuntimeError as exc:
             raise UserError(f"cannot serve Foxglove on {self.foxglove[0]}:{self.foxglove[1]}: {exc}") from None
         self.feed = live_view.Feed(self.view, self.control_ns)
         if not self.quiet:
             err.print(f"live view for Foxglove on {self.view.url}", highlight=False)
+
+    def status(self, msg: control.ReplayStatus) -> None:
+        """The player's state, on NS/replay/status and to Foxglove's timeline."""
+        self.status_pub.put(codec.encode(msg))
+        if self.view is not None and self.player is not None:
+            self.view.playback_state(msg.state, int(round(msg.t * 1e9)), self.player.tl.rate or 1.0)
+
+    def on_playback(self, play: bool, speed: float, seek_ns: int | None) -> tuple[str, int, float]:
+        """A request from Foxglove's timeline (on the SDK's thread): queued to the player as
+        commands; the answer is the state the player is about to be in."""
+        player = self.player
+        if player is None:  # not playing yet
+            return ("paused", self.range[0], speed)
+        for cmd in control.playback_commands(play, speed, seek_ns, player.tl.rate):
+            player.command(cmd)
+        t = player.clamp(seek_ns) if seek_ns is not None else player.position_ns()
+        return ("playing" if play else "paused", t, speed if speed > 0 else (player.tl.rate or 1.0))
 
     def publish(self, item) -> None:
         self.pubs[item.key].put(item.data)

@@ -5,6 +5,9 @@ Bus: `NS/replay/control` takes JSON `{"command": "pause" | "resume" | "step" | "
 command it applied, and its start and end, on `NS/replay/status` with
 `{"state": "playing" | "paused" | "done", "t": seconds, "sent": messages}`.
 
+Foxglove (`replay --foxglove`): the app's timeline sends play / pause with a speed and
+perhaps a seek time; `playback_commands` turns one request into the same command tuples.
+
 Keyboard (only when stdin is a terminal), as in `ros2 bag play`: space pauses and
 resumes, right arrow (or `s`) plays the next message while paused, up / down arrows
 change the rate by 10 %; and `]` / `[` seek 1 s forward / back, `0` to the start, `q` quits.
@@ -58,6 +61,18 @@ def parse(payload: bytes) -> tuple:
             raise ValueError("step `count` must be >= 1")
         return ("step", msg.count)
     return (msg.command,)
+
+
+def playback_commands(play: bool, speed: float, seek_ns: int | None, rate: float) -> list[tuple]:
+    """A Foxglove playback request as command tuples: the speed when it differs from the rate
+    (a speed that is not a positive number is ignored), the seek, then play or pause."""
+    cmds: list[tuple] = []
+    if speed == speed and 0 < speed < float("inf") and abs(speed - rate) > 1e-6:
+        cmds.append(("speed", float(speed)))
+    if seek_ns is not None:
+        cmds.append(("seek", int(seek_ns)))
+    cmds.append(("resume",) if play else ("pause",))
+    return cmds
 
 
 KEYS = {b" ": ("toggle",), b"\x1b[C": ("step", 1), b"s": ("step", 1), b"\x1b[A": ("rate", 1.1),

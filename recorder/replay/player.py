@@ -20,10 +20,12 @@ class Player:
     commands that arrive from the keyboard and the bus in between."""
 
     def __init__(self, ahead: ReadAhead, timeline: Timeline, publish, first_ns: int, last_ns: int,
-                 period_ns: int, status=None, clock=None, clock_hz: float | None = None, progress=None):
+                 period_ns: int, status=None, clock=None, clock_hz: float | None = None, progress=None,
+                 on_seek=None):
         self.ahead, self.tl, self.publish = ahead, timeline, publish
         self.first, self.last, self.period = first_ns, last_ns, period_ns
         self.status_out, self.clock_out, self.clock_hz, self.progress = status, clock, clock_hz, progress
+        self.on_seek = on_seek  # called with the target of every seek (the live view rewinds its time)
         self.commands: queue.Queue = queue.Queue()
         self.wake = threading.Event()
         self.gen = 0
@@ -40,10 +42,14 @@ class Player:
 
     def status(self, state: str) -> None:
         if self.status_out is not None:
-            t = self._clamp(self.tl.position(time.monotonic()))
+            t = self.clamp(self.tl.position(time.monotonic()))
             self.status_out(control.ReplayStatus(state=state, t=t / 1e9, sent=self.sent))
 
-    def _clamp(self, ns: int) -> int:
+    def position_ns(self) -> int:
+        """Where the playback is now (read from another thread: a snapshot)."""
+        return self.clamp(self.tl.position(time.monotonic()))
+
+    def clamp(self, ns: int) -> int:
         return min(max(ns, self.first), max(self.first, self.last))
 
     def _apply(self, cmd: tuple, now: float) -> None:
@@ -61,13 +67,17 @@ class Player:
         elif kind in ("seek", "seek_by", "seek_start"):
             target = {"seek": lambda: cmd[1], "seek_by": lambda: self.tl.position(now) + cmd[1],
                       "seek_start": lambda: self.first}[kind]()
-            target = self._clamp(target)
+            target = self.clamp(target)
             self.gen = self.ahead.restart(target)
             self.pending, self.steps, self.pass_last = None, 0, None
             self.tl.seek(target, now)
+            if self.on_seek is not None:
+                self.on_seek(target)
         elif kind == "rate":
             if self.tl.rate > 0:
                 self.tl.set_rate(min(max(self.tl.rate * cmd[1], 0.01), 100.0), now)
+        elif kind == "speed":  # an absolute rate (Foxglove's speed menu)
+            self.tl.set_rate(min(max(cmd[1], 0.01), 100.0), now)
         elif kind == "quit":
             self.quit = True
         self.status("paused" if self.tl.paused else "playing")
@@ -76,7 +86,7 @@ class Player:
         if self.clock_out is None:
             return math.inf
         if now >= next_tick:
-            t = self._clamp(self.tl.position(now))
+            t = self.clamp(self.tl.position(now))
             self.clock_out(Clock(step=int(round(t / self.period)) if self.period else 0, t=t / 1e9))
             next_tick = max(next_tick + 1.0 / self.clock_hz, now)  # no catch-up burst after a stall
         return next_tick

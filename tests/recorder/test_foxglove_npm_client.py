@@ -1,0 +1,57 @@
+"""The npm reference client of the Foxglove WebSocket protocol (`@foxglove/ws-protocol`'s
+`FoxgloveClient`, pinned in tests/recorder/js/package-lock.json) watching a live
+`platoon run --foxglove`: what a Node user of the protocol sees, decoded by that library.
+
+Node and npm are required (docs/install.md): without them this test fails rather than skips.
+`make test` installs the pinned packages (`npm ci`); run alone, the test does it itself."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import pytest
+
+from tests.helpers.processes import free_port
+from tests.helpers.runs import ROOT, Run
+
+pytestmark = pytest.mark.integration
+JS = ROOT / "tests" / "recorder" / "js"
+
+
+@pytest.fixture(scope="module")
+def node() -> str:
+    node, npm = shutil.which("node"), shutil.which("npm")
+    assert node and npm, "node and npm are required for this test (docs/install.md)"
+    installed = JS / "node_modules" / ".package-lock.json"  # written by npm ci
+    if not installed.exists() or installed.stat().st_mtime < (JS / "package-lock.json").stat().st_mtime:
+        subprocess.run([npm, "ci", "--no-audit", "--no-fund", "--prefix", str(JS)], check=True,
+                       capture_output=True, timeout=300)
+    return node
+
+
+def test_foxglove_client_from_npm_sees_a_live_run(tmp_path, node):
+    fox = free_port()
+    run = Run(tmp_path, "paper-single", "sim.duration=1.0", extra=("--foxglove", f"127.0.0.1:{fox}"))
+    ns = run.namespace
+    topics = [f"{ns}/world/summary", f"{ns}/robot/1/state", "/foxglove/tf", "/foxglove/scene"]
+    try:
+        watched = subprocess.run([node, str(JS / "watch.js"), str(fox), ",".join(topics), "90"],
+                                 capture_output=True, text=True, timeout=120)
+    finally:
+        code, result, err = run.wait(timeout=120)
+    assert code == 0, err
+    assert watched.returncode == 0, watched.stderr
+    seen = json.loads(watched.stdout)
+    assert seen["subprotocol"] == "foxglove.sdk.v1" and not seen["errors"], seen
+    assert "time" in seen["capabilities"]
+    assert seen["advertised"][f"{ns}/robot/1/state"] == {"schemaName": "platoon.State", "encoding": "json"}
+    assert seen["advertised"]["/foxglove/tf"]["schemaName"] == "foxglove.FrameTransforms"
+    got = seen["received"]
+    assert set(got) == set(topics), sorted(got)
+    assert got[f"{ns}/robot/1/state"]["message"]["step"] >= 1
+    frames = {t["child_frame_id"] for t in got["/foxglove/tf"]["message"]["transforms"]}
+    assert frames & {"robot_1/truth", "robot_1/encoder", "robot_1/camera"}, frames
+    summary = got[f"{ns}/world/summary"]  # sent once, at the end: delivered (latched, the close waits for it)
+    assert summary["count"] == 1 and summary["message"]["step"] == result["steps"], summary
+    assert seen["close"] is not None, "the server did not close the connection"
