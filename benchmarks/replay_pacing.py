@@ -3,17 +3,25 @@
 A v1 recording (tests/data) stores messages in arrival order, so consecutive chunks overlap
 in log time. This rewrites it with small chunks (many overlaps, `--chunk-kb`), replays it
 with `platoon replay --rate 1` (whole, and over a `--start/--end` window, which reads
-through the chunk indexes) to a zenoh subscriber on loopback, and prints the schedule error
-of every message: arrival minus when it was due (w0 + (t - S) / rate, where a message
-whose log time is behind an earlier one's is due at once after it), w0 fitted as the
-earliest offset. The machine may be shared: compare rows of one run, not runs.
+through the chunk indexes) to a zenoh subscriber on loopback, and prints the schedule error:
+arrival minus when it was due (w0 + (t - S) / rate, where a message whose log time is
+behind an earlier one's is due at once after it), w0 fitted as the earliest offset. It is
+given per message and per timestamp group (the messages of one log time go out back to
+back: a group's error is its first message's, `spread` its last minus its first), and
+beside it the zenoh round trip on the same loopback in the same run (a put answered by a
+put, between two sessions of this process), with the load average. `--files` adds
+recordings, e.g. a 30-robot one:
 
-    .venv/bin/python benchmarks/replay_pacing.py [--chunk-kb 8] [--repeat 2]
+    platoon run platoon-30 --set sim.duration=3 --record /tmp/p30.mcap --quiet
+    .venv/bin/python benchmarks/replay_pacing.py [--chunk-kb 8] [--repeat 2] [--files /tmp/p30.mcap]
+
+The machine may be shared: compare rows of one run, not runs.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -58,18 +66,14 @@ def measure(path: Path, port: int, window: tuple[float, float] | None) -> dict:
     conf.insert_json5("listen/endpoints", json.dumps([ep]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     session = zenoh.open(conf)
-    got: list[tuple[float, float]] = []
+    raw: list[tuple[float, bytes]] = []  # decoded after the replay, so the receiver does little per message
     lock = threading.Lock()
 
     def on(sample) -> None:
         now = time.monotonic()
-        try:
-            t = json.loads(bytes(sample.payload)).get("t")
-        except ValueError:
-            return
-        if isinstance(t, (int, float)):
+        if "/replay/" not in str(sample.key_expr):  # the player's own status carries a `t` too
             with lock:
-                got.append((now, float(t)))
+                raw.append((now, sample.payload.to_bytes()))
 
     sub = session.declare_subscriber("platoon/**", on)
     args = [sys.executable, "-m", "platoon_sim.coordinator.cli", "replay", str(path), "--rate", "1", "--quiet",
@@ -78,29 +82,80 @@ def measure(path: Path, port: int, window: tuple[float, float] | None) -> dict:
         args += ["--start", str(window[0]), "--end", str(window[1])]
     subprocess.run(args, cwd=ROOT, check=True, capture_output=True)
     time.sleep(0.2)
+    rtt = round_trip(session, ep)
     sub.undeclare()
     session.close()
-    return errors(got, window[0] if window else None)
+    got = []
+    for now, data in raw:
+        try:
+            t = json.loads(data).get("t")
+        except (ValueError, AttributeError):
+            continue
+        if isinstance(t, (int, float)):
+            got.append((now, float(t)))
+    return {**errors(got, window[0] if window else None), "rtt": rtt}
+
+
+def round_trip(session, ep: str, n: int = 300) -> dict:
+    """Zenoh's round trip on this loopback: a put from `session` answered by a put from a
+    second session connected to it, n times, one at a time."""
+    conf = zenoh.Config()
+    conf.insert_json5("connect/endpoints", json.dumps([ep]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    echo = zenoh.open(conf)
+    back = echo.declare_publisher("bench/pong")
+    echo_sub = echo.declare_subscriber("bench/ping", lambda s: back.put(s.payload))
+    got = threading.Event()
+    sub = session.declare_subscriber("bench/pong", lambda s: got.set())
+    ping = session.declare_publisher("bench/ping")
+    time.sleep(0.3)  # the declarations reach the other side
+    rtts = []
+    for _ in range(n):
+        got.clear()
+        t0 = time.perf_counter()
+        ping.put(b"x")
+        if got.wait(1.0):
+            rtts.append(time.perf_counter() - t0)
+    for thing in (ping, sub, echo_sub, back):
+        thing.undeclare()
+    echo.close()
+    return {"p50_ms": 1000 * pct(rtts, 0.5), "p99_ms": 1000 * pct(rtts, 0.99)} if rtts else {}
+
+
+def pct(values, q: float) -> float:
+    v = sorted(values)
+    return v[int(q * (len(v) - 1))]
 
 
 def errors(got: list[tuple[float, float]], start: float | None) -> dict:
+    """Per message and per timestamp group (a run of messages with one log time)."""
     s = start if start is not None else min(t for _, t in got)
     w0 = min(w - (t - s) for w, t in got)
-    due_so_far, errs = -1e9, []
+    due_so_far, errs, groups, spreads = -1e9, [], [], []
+    prev_t, first_w = None, None
     for w, t in got:
         due_so_far = max(due_so_far, w0 + (t - s))
         errs.append(w - due_so_far)
+        if t != prev_t:
+            groups.append(w - due_so_far)
+            prev_t, first_w = t, w
+            spreads.append(0.0)
+        else:
+            spreads[-1] = w - first_w
     span = got[-1][0] - got[0][0]
-    errs.sort()
-    return {"messages": len(got), "wall_s": span, "sim_s": max(t for _, t in got) - min(t for _, t in got),
-            "median_ms": 1000 * statistics.median(errs), "p99_ms": 1000 * errs[int(0.99 * (len(errs) - 1))],
-            "max_ms": 1000 * errs[-1]}
+    return {"messages": len(got), "groups": len(groups), "wall_s": span,
+            "sim_s": max(t for _, t in got) - min(t for _, t in got),
+            "median_ms": 1000 * statistics.median(errs), "p99_ms": 1000 * pct(errs, 0.99),
+            "max_ms": 1000 * max(errs), "group_p50_ms": 1000 * pct(groups, 0.5),
+            "group_p99_ms": 1000 * pct(groups, 0.99), "spread_p99_ms": 1000 * pct(spreads, 0.99)}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--chunk-kb", type=float, default=8.0)
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--files", nargs="*", type=Path, default=[], help="more recordings to replay, whole")
+    ap.add_argument("--no-window", action="store_true", help="whole files only")
     args = ap.parse_args()
     from platoon_sim.coordinator.outputs import free_port
 
@@ -108,14 +163,19 @@ def main() -> int:
         small = Path(tmp) / "v1-small-chunks.mcap"
         overlaps = rechunk(V1, small, int(args.chunk_kb * 1024))
         print(f"{small.name}: {overlaps} chunk boundaries overlap in log time ({args.chunk_kb:g} KB chunks)")
-        print(f"{'file':24} {'window':10} {'msgs':>5} {'sim s':>6} {'wall s':>7} {'median ms':>10} "
-              f"{'p99 ms':>7} {'max ms':>7}")
+        print(f"{'file':24} {'window':10} {'msgs':>6} {'sim s':>6} {'wall s':>7} {'p50 ms':>7} {'p99 ms':>7} "
+              f"{'max ms':>7} {'grp p50':>8} {'grp p99':>8} {'spread99':>8} {'rtt p50':>8} {'rtt p99':>8} {'load':>5}")
+        plays = [(path, window) for path in (V1, small) for window in (None, (0.2, 0.9))
+                 if window is None or not args.no_window] + [(path, None) for path in args.files]
         for _ in range(args.repeat):
-            for path in (V1, small):
-                for window in (None, (0.2, 0.9)):
-                    r = measure(path, free_port(), window)
-                    print(f"{path.name[:24]:24} {str(window or 'all'):10} {r['messages']:5d} {r['sim_s']:6.2f} "
-                          f"{r['wall_s']:7.2f} {r['median_ms']:10.2f} {r['p99_ms']:7.2f} {r['max_ms']:7.2f}")
+            for path, window in plays:
+                r = measure(path, free_port(), window)
+                rtt = r["rtt"]
+                print(f"{path.name[:24]:24} {str(window or 'all'):10} {r['messages']:6d} {r['sim_s']:6.2f} "
+                      f"{r['wall_s']:7.2f} {r['median_ms']:7.2f} {r['p99_ms']:7.2f} {r['max_ms']:7.2f} "
+                      f"{r['group_p50_ms']:8.2f} {r['group_p99_ms']:8.2f} {r['spread_p99_ms']:8.2f} "
+                      f"{rtt.get('p50_ms', float('nan')):8.3f} {rtt.get('p99_ms', float('nan')):8.3f} "
+                      f"{os.getloadavg()[0]:5.1f}", flush=True)
     return 0
 
 

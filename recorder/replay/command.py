@@ -13,6 +13,7 @@ The pacing rules are in recorder/playback.py, the reading in recorder/replay_sou
 from __future__ import annotations
 
 import argparse
+import gc
 import re
 import sys
 import time
@@ -120,6 +121,11 @@ def _period_ns(path: Path, sample: int = 2000) -> int:
     times = sorted({log for _, (_, log, _, _) in zip(range(sample), iter_messages(path))})
     gaps = sorted(b - a for a, b in zip(times, times[1:]))
     return gaps[len(gaps) // 2] if gaps else 0
+
+
+# s: how long the player, woken at a message's due time, may wait for the GIL while the
+# read-ahead thread parses (Python's default is 5 ms, the whole pacing budget)
+SWITCH_INTERVAL = 0.0005
 
 
 def _error(text: str) -> int:
@@ -233,6 +239,11 @@ def play(plan: ReplayPlan, node: Node) -> int:
     """Play `plan` on `node` until its end, a `stop` or a signal; closes the node."""
     stop, err = StopFlag(), Console(stderr=True)
     t_wall = time.monotonic()
+    switch, collecting = sys.getswitchinterval(), gc.isenabled()
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    gc.collect()
+    gc.freeze()  # what exists now (modules, the plan) is never scanned again
+    gc.disable()  # the player collects between messages (Player.collect_garbage)
     try:
         out = _Outputs(node, plan)
     except Exception:
@@ -267,6 +278,10 @@ def play(plan: ReplayPlan, node: Node) -> int:
         return _error(str(exc))
     finally:
         out.close()
+        sys.setswitchinterval(switch)
+        gc.unfreeze()
+        if collecting:
+            gc.enable()
     if sent == 0 and not stop and not player.quit:
         return _error(f"{', '.join(map(str, plan.files))}: no message of the selected channels between "
                       f"{plan.first / 1e9:.3f} s and {plan.last / 1e9:.3f} s")

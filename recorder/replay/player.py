@@ -3,6 +3,7 @@ publishes them, and applies pause/step/seek/rate commands between two messages; 
 state and, with `--clock`, the playback's own simulation clock."""
 from __future__ import annotations
 
+import gc
 import math
 import queue
 import threading
@@ -13,6 +14,12 @@ from platoon_sim.protocol.wire.messages import Clock
 from platoon_sim.recorder.replay import control as control
 from platoon_sim.recorder.replay.timeline import Timeline
 from platoon_sim.recorder.replay.source import END, LOOP_END, ReadAhead
+
+
+IDLE_FOR_GC = 0.003  # s to the next due message for the player to collect garbage then
+GC_YOUNG = 1000  # allocations (net) after which an idle player collects the young generations
+GC_FORCED = 50_000  # ... and after which it collects anyway (--rate max is never idle)
+GC_OLDER_EVERY = 10  # young collections between two of the middle generation (x10: a full one)
 
 
 class Player:
@@ -34,6 +41,19 @@ class Player:
         self.sent = 0
         self.pass_last = None  # largest log time sent in this pass (for the loop seam)
         self.quit = False
+        self._young = 0  # young collections so far
+
+    def collect_garbage(self, idle: bool) -> None:
+        """Python's cyclic GC, run by the player between messages rather than wherever an
+        allocation trips it: `play` turns automatic collection off (a collection of the
+        read-ahead's young objects, triggered mid-group, cost 10-100 ms on a loaded machine)."""
+        if gc.isenabled():
+            return
+        n = gc.get_count()[0]
+        if n >= GC_FORCED or (idle and n >= GC_YOUNG):
+            self._young += 1
+            every = GC_OLDER_EVERY
+            gc.collect(2 if self._young % (every * every) == 0 else 1 if self._young % every == 0 else 0)
 
     def command(self, cmd: tuple) -> None:
         """Thread-safe: queue a command tuple (replay_control) and wake the player."""
@@ -117,6 +137,7 @@ class Player:
                 self.pending = item
                 self.tl.start(time.monotonic())  # the first message in range is in hand: anchor here
             if self.tl.paused and not self.steps:
+                self.collect_garbage(idle=True)
                 self.wake.wait(nap)
                 self.wake.clear()
                 continue
@@ -125,9 +146,11 @@ class Player:
             else:
                 delay = self.tl.due(self.pending.log_ns) - time.monotonic()
                 if delay > 0:
-                    self.wake.wait(min(delay, nap))
+                    self.collect_garbage(idle=delay > IDLE_FOR_GC)
+                    self.wake.wait(max(0.0, min(self.tl.due(self.pending.log_ns) - time.monotonic(), nap)))
                     self.wake.clear()
                     continue
+                self.collect_garbage(idle=False)
             item, self.pending = self.pending, None
             self.publish(item)
             self.sent += 1

@@ -13,21 +13,21 @@ log time, read ahead on a thread.
 """
 from __future__ import annotations
 
+import collections
 import heapq
 import inspect
 import queue
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable, Iterator, NamedTuple
 
 from mcap.reader import SeekingReader
 
 from platoon_sim.recorder.read.reader import iter_messages
 
 
-@dataclass(frozen=True)
-class Item:
+class Item(NamedTuple):  # a tuple: made once per message on the read-ahead thread, so cheap to make
     log_ns: int
     file: int  # index of the file on the command line
     key: int  # index of the publisher
@@ -88,12 +88,20 @@ class ReadAhead:
     `from_ns`; it returns the new generation, and items of older generations still in
     the queue are to be dropped by the consumer. With `loop`, a pass that ends starts
     over from `open_at(None)` after a LOOP_END; a pass that yields nothing ends the play.
+
+    Items cross the queue in batches of up to `batch` (a sentinel ends one at once), and
+    `get` hands them out one by one from the consumer's side: one lock and one wake-up of
+    the reading thread per batch rather than per message, so the two threads do not trade
+    the GIL at every message the player sends.
     """
 
-    def __init__(self, open_at: Callable[[int | None], Iterator[Item]], loop: bool, maxsize: int = 4096):
+    def __init__(self, open_at: Callable[[int | None], Iterator[Item]], loop: bool, maxsize: int = 4096,
+                 batch: int = 64):
         self.open_at = open_at
         self.loop = loop
-        self.q: queue.Queue = queue.Queue(maxsize=maxsize)
+        self.batch = max(1, min(batch, maxsize))
+        self.q: queue.Queue = queue.Queue(maxsize=max(1, maxsize // self.batch))
+        self._ready: collections.deque = collections.deque()  # the consumer's side of the current batch
         self._lock = threading.Lock()
         self._want = (0, None)  # (generation, from_ns) asked for
         self._closed = threading.Event()
@@ -108,10 +116,14 @@ class ReadAhead:
         return gen
 
     def get(self, timeout: float):
-        try:
-            return self.q.get(timeout=timeout)
-        except queue.Empty:
-            return None
+        """The next (generation, item), or None after `timeout` s without one (consumer thread only)."""
+        if not self._ready:
+            try:
+                gen, items = self.q.get(timeout=timeout)
+            except queue.Empty:
+                return None
+            self._ready.extend((gen, item) for item in items)
+        return self._ready.popleft()
 
     def close(self) -> None:
         self._closed.set()
@@ -122,35 +134,41 @@ class ReadAhead:
         with self._lock:
             return self._want
 
-    def _put(self, gen: int, item) -> bool:
-        """Queue an item; False when the pass is to be abandoned (restart or close)."""
+    def _put(self, gen: int, items: list) -> bool:
+        """Queue a batch; False when the pass is to be abandoned (restart or close)."""
         while not self._closed.is_set():
             if self._current()[0] != gen:
                 return False
             try:
-                self.q.put((gen, item), timeout=0.05)
+                self.q.put((gen, items), timeout=0.05)
                 return True
             except queue.Full:
                 continue
         return False
 
+    def _pass(self, gen: int, from_ns: int | None) -> tuple[int, bool]:
+        """One pass from `from_ns`, in batches: (messages queued, abandoned)."""
+        n, items = 0, []
+        for item in self.open_at(from_ns):
+            items.append(item)
+            n += 1
+            if len(items) >= self.batch:
+                if not self._put(gen, items):
+                    return n, True
+                items = []
+        return n, bool(items) and not self._put(gen, items)
+
     def _run(self) -> None:
         try:
             gen, from_ns = self._current()
             while not self._closed.is_set():
-                n = 0
-                abandoned = False
-                for item in self.open_at(from_ns):
-                    if not self._put(gen, item):
-                        abandoned = True
-                        break
-                    n += 1
+                n, abandoned = self._pass(gen, from_ns)
                 if not abandoned:
                     if self.loop and n:
-                        abandoned = not self._put(gen, LOOP_END)
+                        abandoned = not self._put(gen, [LOOP_END])
                         from_ns = None
                     else:
-                        self._put(gen, END)
+                        self._put(gen, [END])
                         while not self._closed.is_set() and self._current()[0] == gen:
                             self._closed.wait(0.05)  # done until a seek
                         abandoned = True
@@ -161,6 +179,6 @@ class ReadAhead:
         except BaseException as exc:  # a file that went bad while reading: the player reports it
             self.error = exc
             try:
-                self.q.put((self._current()[0], END), timeout=1.0)
+                self.q.put((self._current()[0], [END]), timeout=1.0)
             except queue.Full:
                 pass
