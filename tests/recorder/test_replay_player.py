@@ -135,3 +135,37 @@ def test_read_ahead_loops_and_seeks():
         assert _take(empty, 0, 1) == [END]
     finally:
         empty.close()
+
+
+def test_read_ahead_batches_keep_order_across_batches_and_seeks():
+    ahead = ReadAhead(lambda frm: _items(5, frm), loop=True, maxsize=4, batch=2)  # 5 items: 2 + 2 + 1
+    try:
+        got = _take(ahead, 0, 7)
+        assert [x if isinstance(x, str) else x.log_ns // S for x in got] == [0, 1, 2, 3, 4, LOOP_END, 0]
+        gen = ahead.restart(3 * S)  # items of the old pass still in the consumer's batch are dropped
+        got = _take(ahead, gen, 3)
+        assert [x if isinstance(x, str) else x.log_ns // S for x in got] == [3, 4, LOOP_END]
+    finally:
+        ahead.close()
+
+
+def test_the_player_collects_garbage_between_messages_when_automatic_collection_is_off():
+    import gc
+
+    from platoon_sim.recorder.replay import player as player_mod
+
+    p = player_mod.Player(None, Timeline(1.0, 0), None, 0, 0, 0)
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        gc.collect()
+        junk = [[] for _ in range(player_mod.GC_YOUNG + 100)]  # tracked containers: the young count grows
+        before = gc.get_count()[0]
+        p.collect_garbage(idle=False)  # in a group: not yet
+        assert gc.get_count()[0] >= before
+        p.collect_garbage(idle=True)  # idle and over the threshold: collected
+        assert gc.get_count()[0] < before
+        del junk
+    finally:
+        if was:
+            gc.enable()
