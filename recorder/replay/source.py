@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import collections
 import heapq
-import inspect
 import queue
+import struct
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +24,7 @@ from typing import Callable, Iterator, NamedTuple
 
 from mcap.reader import SeekingReader
 
+from platoon_sim.recorder.read import bounded
 from platoon_sim.recorder.read.reader import iter_messages
 
 
@@ -41,24 +42,65 @@ class Source:
     indexed: bool  # a complete file (summary and chunk indexes): seek through the index
 
 
-def _bounds_kw(from_ns: int | None, end_ns: int | None) -> dict:
-    """Time bounds for mcap's SeekingReader.iter_messages, inclusive at both ends."""
-    if "starting_at" in inspect.signature(SeekingReader.iter_messages).parameters:
-        return {"starting_at": from_ns, "ending_at": end_ns}
-    return {"start_time": from_ns, "end_time": None if end_ns is None else end_ns + 1}  # mcap < 1.6
+_CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, record length, start, end, uncompressed size, CRC
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_OP_MESSAGE = 0x05
+
+
+def _indexed_messages(src: Source, from_ns: int | None, end_ns: int | None) -> Iterator[tuple[str, int, bytes]]:
+    """(topic, log_ns, data) of a complete file in file order, within [from_ns, end_ns],
+    through its chunk indexes: chunks wholly outside the bounds are never read, and the
+    records of a chunk are split with `struct` (mcap's reader parses each field in Python,
+    most of the read-ahead's time, which the player's thread then waits for)."""
+    with open(src.path, "rb") as f:
+        summary = SeekingReader(f).get_summary()
+        topic_of = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in src.topics}
+        lo, hi = (-1 if from_ns is None else from_ns), (1 << 64 if end_ns is None else end_ns)
+        for idx in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if idx.message_end_time < lo or idx.message_start_time > hi or not topic_of:
+                continue
+            f.seek(idx.chunk_start_offset)
+            raw = f.read(idx.chunk_length)
+            _op, _len, _start, _end, size, _crc = _CHUNK_HEAD.unpack_from(raw, 0)
+            pos = _CHUNK_HEAD.size
+            (n,) = struct.unpack_from("<I", raw, pos)
+            compression = raw[pos + 4:pos + 4 + n].decode()
+            pos += 4 + n
+            (n,) = struct.unpack_from("<Q", raw, pos)
+            records = memoryview(bounded.decompress(raw[pos + 8:pos + 8 + n], compression, size))
+            yield from _chunk_messages(records, topic_of, lo, hi)
+
+
+def _chunked(path: Path) -> bool:
+    """Every message of the file is in a chunk its summary indexes (else: read it as a stream)."""
+    with open(path, "rb") as f:
+        summary = SeekingReader(f).get_summary()
+    if summary is None or summary.statistics is None:
+        return False
+    return summary.statistics.chunk_count == len(summary.chunk_indexes) > 0 or summary.statistics.message_count == 0
+
+
+def _chunk_messages(records: memoryview, topic_of: dict[int, str], lo: int, hi: int):
+    pos, end = 0, len(records)
+    head, msg = _RECORD_HEAD, _MESSAGE_HEAD
+    while pos + head.size <= end:
+        op, length = head.unpack_from(records, pos)
+        body = pos + head.size
+        pos = body + length
+        if op == _OP_MESSAGE:
+            cid, _seq, log, _pub = msg.unpack_from(records, body)
+            topic = topic_of.get(cid)
+            if topic is not None and lo <= log <= hi:
+                yield topic, log, bytes(records[body + msg.size:pos])
 
 
 def _file_messages(src: Source, from_ns: int | None, end_ns: int | None) -> Iterator[tuple[str, int, bytes]]:
-    """(topic, log_ns, data) of one file in file order, within [from_ns, end_ns].
-
-    A complete file is read through its chunk indexes, so chunks wholly before `from_ns`
-    or after `end_ns` are never decompressed (a seek or a late --start costs no time);
-    a file cut short has none and is read from the start by `reader.iter_messages`."""
-    if src.indexed and (from_ns is not None or end_ns is not None):
-        with open(src.path, "rb") as f:
-            for _schema, channel, msg in SeekingReader(f).iter_messages(
-                    topics=list(src.topics), log_time_order=False, **_bounds_kw(from_ns, end_ns)):
-                yield channel.topic, msg.log_time, msg.data
+    """(topic, log_ns, data) of one file in file order, within [from_ns, end_ns]: a complete
+    file through its chunk indexes (a seek or a late --start costs no time); a file cut short
+    has none and is read from the start by `reader.iter_messages`."""
+    if src.indexed and _chunked(src.path):
+        yield from _indexed_messages(src, from_ns, end_ns)
         return
     for topic, log, _pub, data in iter_messages(src.path, list(src.topics)):
         if (from_ns is None or log >= from_ns) and (end_ns is None or log <= end_ns):
