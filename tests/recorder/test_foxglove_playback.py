@@ -85,9 +85,10 @@ class Timeline:
         return wait_for(lambda: next((s for s in self.states if s["id"] == rid), None), f"an answer to {rid}")
 
 
-def wait_for(fn, what: str, timeout: float = 30):
+def wait_for(fn, what, timeout: float = 30):
+    """`fn`'s first truthy value; `what` (text, or a function giving it) names what never came."""
     got = harness_wait_for(fn, timeout)
-    assert got, f"no {what} within {timeout} s"
+    assert got, f"no {what() if callable(what) else what} within {timeout} s"
     return got
 
 
@@ -113,9 +114,10 @@ def test_foxglove_timeline_plays_pauses_seeks_and_sets_the_speed():
         quiet_after(tl)  # started paused: nothing yet
         assert tl.logs == []
 
-        state = tl.send(PLAY, rid="play-1")
+        state = tl.send(PLAY, speed=0.5, rid="play-1")
         assert state["status"] == "playing" and not state["did_seek"]
-        wait_for(lambda: len(tl.logs) >= 20, "20 truth messages after play")
+        wait_for(lambda: len(tl.logs) >= 20, lambda: f"20 truth messages after play (got {tl.logs}, states {tl.states}, "
+                                                    f"times {tl.times[-5:]})")
         state = tl.send(PAUSE, rid="pause-1")
         assert state["status"] == "paused"
         n = quiet_after(tl)
@@ -131,6 +133,10 @@ def test_foxglove_timeline_plays_pauses_seeks_and_sets_the_speed():
         assert min(t for t in tl.times[-20:]) < reached, "the server's time did not move back"
         wait_for(lambda: any(s["status"] == "ended" for s in tl.states), "the end of the playback")
         out, err = proc.communicate(timeout=30)
+    except AssertionError as exc:
+        if proc.poll() is None:
+            proc.kill()
+        raise AssertionError(f"{exc}\nreplay: {proc.communicate()[1][-2000:]}") from None
     finally:
         if proc.poll() is None:
             proc.kill()
