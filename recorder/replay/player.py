@@ -3,6 +3,7 @@ publishes them, and applies pause/step/seek/rate commands between two messages; 
 state and, with `--clock`, the playback's own simulation clock."""
 from __future__ import annotations
 
+import gc
 import math
 import queue
 import threading
@@ -15,15 +16,23 @@ from platoon_sim.recorder.replay.timeline import Timeline
 from platoon_sim.recorder.replay.source import END, LOOP_END, ReadAhead
 
 
+IDLE_FOR_GC = 0.003  # s to the next due message for the player to collect garbage then
+GC_YOUNG = 1000  # allocations (net) after which an idle player collects the young generations
+GC_FORCED = 50_000  # ... and after which it collects anyway (--rate max is never idle)
+GC_OLDER_EVERY = 10  # young collections between two of the middle generation (x10: a full one)
+
+
 class Player:
     """Sends the read-ahead's messages when the timeline says they are due, applying the
     commands that arrive from the keyboard and the bus in between."""
 
     def __init__(self, ahead: ReadAhead, timeline: Timeline, publish, first_ns: int, last_ns: int,
-                 period_ns: int, status=None, clock=None, clock_hz: float | None = None, progress=None):
+                 period_ns: int, status=None, clock=None, clock_hz: float | None = None, progress=None,
+                 on_seek=None):
         self.ahead, self.tl, self.publish = ahead, timeline, publish
         self.first, self.last, self.period = first_ns, last_ns, period_ns
         self.status_out, self.clock_out, self.clock_hz, self.progress = status, clock, clock_hz, progress
+        self.on_seek = on_seek  # called with the target of every seek (the live view rewinds its time)
         self.commands: queue.Queue = queue.Queue()
         self.wake = threading.Event()
         self.gen = 0
@@ -32,6 +41,19 @@ class Player:
         self.sent = 0
         self.pass_last = None  # largest log time sent in this pass (for the loop seam)
         self.quit = False
+        self._young = 0  # young collections so far
+
+    def collect_garbage(self, idle: bool) -> None:
+        """Python's cyclic GC, run by the player between messages rather than wherever an
+        allocation trips it: `play` turns automatic collection off (a collection of the
+        read-ahead's young objects, triggered mid-group, cost 10-100 ms on a loaded machine)."""
+        if gc.isenabled():
+            return
+        n = gc.get_count()[0]
+        if n >= GC_FORCED or (idle and n >= GC_YOUNG):
+            self._young += 1
+            every = GC_OLDER_EVERY
+            gc.collect(2 if self._young % (every * every) == 0 else 1 if self._young % every == 0 else 0)
 
     def command(self, cmd: tuple) -> None:
         """Thread-safe: queue a command tuple (replay_control) and wake the player."""
@@ -40,10 +62,14 @@ class Player:
 
     def status(self, state: str) -> None:
         if self.status_out is not None:
-            t = self._clamp(self.tl.position(time.monotonic()))
+            t = self.clamp(self.tl.position(time.monotonic()))
             self.status_out(control.ReplayStatus(state=state, t=t / 1e9, sent=self.sent))
 
-    def _clamp(self, ns: int) -> int:
+    def position_ns(self) -> int:
+        """Where the playback is now (read from another thread: a snapshot)."""
+        return self.clamp(self.tl.position(time.monotonic()))
+
+    def clamp(self, ns: int) -> int:
         return min(max(ns, self.first), max(self.first, self.last))
 
     def _apply(self, cmd: tuple, now: float) -> None:
@@ -61,13 +87,17 @@ class Player:
         elif kind in ("seek", "seek_by", "seek_start"):
             target = {"seek": lambda: cmd[1], "seek_by": lambda: self.tl.position(now) + cmd[1],
                       "seek_start": lambda: self.first}[kind]()
-            target = self._clamp(target)
+            target = self.clamp(target)
             self.gen = self.ahead.restart(target)
             self.pending, self.steps, self.pass_last = None, 0, None
             self.tl.seek(target, now)
+            if self.on_seek is not None:
+                self.on_seek(target)
         elif kind == "rate":
             if self.tl.rate > 0:
                 self.tl.set_rate(min(max(self.tl.rate * cmd[1], 0.01), 100.0), now)
+        elif kind == "speed":  # an absolute rate (Foxglove's speed menu)
+            self.tl.set_rate(min(max(cmd[1], 0.01), 100.0), now)
         elif kind == "quit":
             self.quit = True
         self.status("paused" if self.tl.paused else "playing")
@@ -76,7 +106,7 @@ class Player:
         if self.clock_out is None:
             return math.inf
         if now >= next_tick:
-            t = self._clamp(self.tl.position(now))
+            t = self.clamp(self.tl.position(now))
             self.clock_out(Clock(step=int(round(t / self.period)) if self.period else 0, t=t / 1e9))
             next_tick = max(next_tick + 1.0 / self.clock_hz, now)  # no catch-up burst after a stall
         return next_tick
@@ -107,6 +137,7 @@ class Player:
                 self.pending = item
                 self.tl.start(time.monotonic())  # the first message in range is in hand: anchor here
             if self.tl.paused and not self.steps:
+                self.collect_garbage(idle=True)
                 self.wake.wait(nap)
                 self.wake.clear()
                 continue
@@ -115,9 +146,11 @@ class Player:
             else:
                 delay = self.tl.due(self.pending.log_ns) - time.monotonic()
                 if delay > 0:
-                    self.wake.wait(min(delay, nap))
+                    self.collect_garbage(idle=delay > IDLE_FOR_GC)
+                    self.wake.wait(max(0.0, min(self.tl.due(self.pending.log_ns) - time.monotonic(), nap)))
                     self.wake.clear()
                     continue
+                self.collect_garbage(idle=False)
             item, self.pending = self.pending, None
             self.publish(item)
             self.sent += 1

@@ -13,21 +13,22 @@ log time, read ahead on a thread.
 """
 from __future__ import annotations
 
+import collections
 import heapq
-import inspect
 import queue
+import struct
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable, Iterator, NamedTuple
 
 from mcap.reader import SeekingReader
 
+from platoon_sim.recorder.read import bounded
 from platoon_sim.recorder.read.reader import iter_messages
 
 
-@dataclass(frozen=True)
-class Item:
+class Item(NamedTuple):  # a tuple: made once per message on the read-ahead thread, so cheap to make
     log_ns: int
     file: int  # index of the file on the command line
     key: int  # index of the publisher
@@ -41,24 +42,65 @@ class Source:
     indexed: bool  # a complete file (summary and chunk indexes): seek through the index
 
 
-def _bounds_kw(from_ns: int | None, end_ns: int | None) -> dict:
-    """Time bounds for mcap's SeekingReader.iter_messages, inclusive at both ends."""
-    if "starting_at" in inspect.signature(SeekingReader.iter_messages).parameters:
-        return {"starting_at": from_ns, "ending_at": end_ns}
-    return {"start_time": from_ns, "end_time": None if end_ns is None else end_ns + 1}  # mcap < 1.6
+_CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, record length, start, end, uncompressed size, CRC
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_OP_MESSAGE = 0x05
+
+
+def _indexed_messages(src: Source, from_ns: int | None, end_ns: int | None) -> Iterator[tuple[str, int, bytes]]:
+    """(topic, log_ns, data) of a complete file in file order, within [from_ns, end_ns],
+    through its chunk indexes: chunks wholly outside the bounds are never read, and the
+    records of a chunk are split with `struct` (mcap's reader parses each field in Python,
+    most of the read-ahead's time, which the player's thread then waits for)."""
+    with open(src.path, "rb") as f:
+        summary = SeekingReader(f).get_summary()
+        topic_of = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in src.topics}
+        lo, hi = (-1 if from_ns is None else from_ns), (1 << 64 if end_ns is None else end_ns)
+        for idx in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if idx.message_end_time < lo or idx.message_start_time > hi or not topic_of:
+                continue
+            f.seek(idx.chunk_start_offset)
+            raw = f.read(idx.chunk_length)
+            _op, _len, _start, _end, size, _crc = _CHUNK_HEAD.unpack_from(raw, 0)
+            pos = _CHUNK_HEAD.size
+            (n,) = struct.unpack_from("<I", raw, pos)
+            compression = raw[pos + 4:pos + 4 + n].decode()
+            pos += 4 + n
+            (n,) = struct.unpack_from("<Q", raw, pos)
+            records = memoryview(bounded.decompress(raw[pos + 8:pos + 8 + n], compression, size))
+            yield from _chunk_messages(records, topic_of, lo, hi)
+
+
+def _chunked(path: Path) -> bool:
+    """Every message of the file is in a chunk its summary indexes (else: read it as a stream)."""
+    with open(path, "rb") as f:
+        summary = SeekingReader(f).get_summary()
+    if summary is None or summary.statistics is None:
+        return False
+    return summary.statistics.chunk_count == len(summary.chunk_indexes) > 0 or summary.statistics.message_count == 0
+
+
+def _chunk_messages(records: memoryview, topic_of: dict[int, str], lo: int, hi: int):
+    pos, end = 0, len(records)
+    head, msg = _RECORD_HEAD, _MESSAGE_HEAD
+    while pos + head.size <= end:
+        op, length = head.unpack_from(records, pos)
+        body = pos + head.size
+        pos = body + length
+        if op == _OP_MESSAGE:
+            cid, _seq, log, _pub = msg.unpack_from(records, body)
+            topic = topic_of.get(cid)
+            if topic is not None and lo <= log <= hi:
+                yield topic, log, bytes(records[body + msg.size:pos])
 
 
 def _file_messages(src: Source, from_ns: int | None, end_ns: int | None) -> Iterator[tuple[str, int, bytes]]:
-    """(topic, log_ns, data) of one file in file order, within [from_ns, end_ns].
-
-    A complete file is read through its chunk indexes, so chunks wholly before `from_ns`
-    or after `end_ns` are never decompressed (a seek or a late --start costs no time);
-    a file cut short has none and is read from the start by `reader.iter_messages`."""
-    if src.indexed and (from_ns is not None or end_ns is not None):
-        with open(src.path, "rb") as f:
-            for _schema, channel, msg in SeekingReader(f).iter_messages(
-                    topics=list(src.topics), log_time_order=False, **_bounds_kw(from_ns, end_ns)):
-                yield channel.topic, msg.log_time, msg.data
+    """(topic, log_ns, data) of one file in file order, within [from_ns, end_ns]: a complete
+    file through its chunk indexes (a seek or a late --start costs no time); a file cut short
+    has none and is read from the start by `reader.iter_messages`."""
+    if src.indexed and _chunked(src.path):
+        yield from _indexed_messages(src, from_ns, end_ns)
         return
     for topic, log, _pub, data in iter_messages(src.path, list(src.topics)):
         if (from_ns is None or log >= from_ns) and (end_ns is None or log <= end_ns):
@@ -88,12 +130,20 @@ class ReadAhead:
     `from_ns`; it returns the new generation, and items of older generations still in
     the queue are to be dropped by the consumer. With `loop`, a pass that ends starts
     over from `open_at(None)` after a LOOP_END; a pass that yields nothing ends the play.
+
+    Items cross the queue in batches of up to `batch` (a sentinel ends one at once), and
+    `get` hands them out one by one from the consumer's side: one lock and one wake-up of
+    the reading thread per batch rather than per message, so the two threads do not trade
+    the GIL at every message the player sends.
     """
 
-    def __init__(self, open_at: Callable[[int | None], Iterator[Item]], loop: bool, maxsize: int = 4096):
+    def __init__(self, open_at: Callable[[int | None], Iterator[Item]], loop: bool, maxsize: int = 4096,
+                 batch: int = 64):
         self.open_at = open_at
         self.loop = loop
-        self.q: queue.Queue = queue.Queue(maxsize=maxsize)
+        self.batch = max(1, min(batch, maxsize))
+        self.q: queue.Queue = queue.Queue(maxsize=max(1, maxsize // self.batch))
+        self._ready: collections.deque = collections.deque()  # the consumer's side of the current batch
         self._lock = threading.Lock()
         self._want = (0, None)  # (generation, from_ns) asked for
         self._closed = threading.Event()
@@ -108,10 +158,14 @@ class ReadAhead:
         return gen
 
     def get(self, timeout: float):
-        try:
-            return self.q.get(timeout=timeout)
-        except queue.Empty:
-            return None
+        """The next (generation, item), or None after `timeout` s without one (consumer thread only)."""
+        if not self._ready:
+            try:
+                gen, items = self.q.get(timeout=timeout)
+            except queue.Empty:
+                return None
+            self._ready.extend((gen, item) for item in items)
+        return self._ready.popleft()
 
     def close(self) -> None:
         self._closed.set()
@@ -122,35 +176,41 @@ class ReadAhead:
         with self._lock:
             return self._want
 
-    def _put(self, gen: int, item) -> bool:
-        """Queue an item; False when the pass is to be abandoned (restart or close)."""
+    def _put(self, gen: int, items: list) -> bool:
+        """Queue a batch; False when the pass is to be abandoned (restart or close)."""
         while not self._closed.is_set():
             if self._current()[0] != gen:
                 return False
             try:
-                self.q.put((gen, item), timeout=0.05)
+                self.q.put((gen, items), timeout=0.05)
                 return True
             except queue.Full:
                 continue
         return False
 
+    def _pass(self, gen: int, from_ns: int | None) -> tuple[int, bool]:
+        """One pass from `from_ns`, in batches: (messages queued, abandoned)."""
+        n, items = 0, []
+        for item in self.open_at(from_ns):
+            items.append(item)
+            n += 1
+            if len(items) >= self.batch:
+                if not self._put(gen, items):
+                    return n, True
+                items = []
+        return n, bool(items) and not self._put(gen, items)
+
     def _run(self) -> None:
         try:
             gen, from_ns = self._current()
             while not self._closed.is_set():
-                n = 0
-                abandoned = False
-                for item in self.open_at(from_ns):
-                    if not self._put(gen, item):
-                        abandoned = True
-                        break
-                    n += 1
+                n, abandoned = self._pass(gen, from_ns)
                 if not abandoned:
                     if self.loop and n:
-                        abandoned = not self._put(gen, LOOP_END)
+                        abandoned = not self._put(gen, [LOOP_END])
                         from_ns = None
                     else:
-                        self._put(gen, END)
+                        self._put(gen, [END])
                         while not self._closed.is_set() and self._current()[0] == gen:
                             self._closed.wait(0.05)  # done until a seek
                         abandoned = True
@@ -161,6 +221,6 @@ class ReadAhead:
         except BaseException as exc:  # a file that went bad while reading: the player reports it
             self.error = exc
             try:
-                self.q.put((self._current()[0], END), timeout=1.0)
+                self.q.put((self._current()[0], [END]), timeout=1.0)
             except queue.Full:
                 pass
