@@ -29,8 +29,8 @@ run: $(STAMP)
 
 # the npm reference client of the Foxglove protocol, for tests/recorder/test_foxglove_npm_client.py (docs/install.md)
 JS := tests/recorder/js
-$(JS)/node_modules/.package-lock.json: $(JS)/package-lock.json
-	npm ci --no-audit --no-fund --prefix $(JS)
+$(JS)/node_modules/.package-lock.json: $(JS)/package-lock.json $(STAMP)
+	$(BIN)/npm ci --no-audit --no-fund --prefix $(JS)
 
 test: $(STAMP) $(JS)/node_modules/.package-lock.json
 	$(BIN)/python -m pytest -q
