@@ -9,13 +9,12 @@ shared with other work only the ratios of one sitting mean anything: the two 64-
 studies are interleaved (`--rounds`), `cpu_s_per_run` (this process and its workers) does
 not depend on the load, and `load_1min` says how busy the machine was.
 
-  python benchmarks/sweep_scaling.py [--duration S] [--mc-duration 2] [--mc-runs 1000]
+  python benchmarks/sweep_scaling.py [--duration S] [--mc-duration 2] [--mc-runs 1000] [--overhead-tasks 1000]
 """
 from __future__ import annotations
 
 import argparse
 import json
-import logging
 import os
 import resource
 import sys
@@ -50,12 +49,11 @@ def timed(**kw) -> tuple[float, float, list[dict]]:
 
 
 def overhead_per_task(workers: int, tasks: int = 1000) -> dict:
-    """Wall time of `tasks` no-op tasks on a LocalCluster, per task and per task per worker."""
-    from distributed import Client, LocalCluster
+    """Wall time of `tasks` no-op tasks on the study's LocalCluster, per task and per task per worker."""
+    from platoon_sim.coordinator.study.engine import dask_client
 
     t0 = time.perf_counter()
-    with LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address="127.0.0.1:0",
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+    with dask_client(workers, None) as client:
         started = time.perf_counter() - t0
         client.gather(client.map(_noop, [b"warm"] * workers * 4, pure=False))
         t1 = time.perf_counter()
@@ -65,16 +63,41 @@ def overhead_per_task(workers: int, tasks: int = 1000) -> dict:
             "ms_per_task": round(1000 * wall / tasks, 3), "ms_per_task_per_worker": round(1000 * wall * workers / tasks, 3)}
 
 
+def resolve_time(sets: list[str]) -> dict:
+    """CPU seconds of resolving the 64 runs (serial, in this process, on every engine)."""
+    import argparse as ap
+
+    from platoon_sim.coordinator.study.run import resolve
+    from platoon_sim.coordinator.study.spec import spec_from_args
+
+    spec = spec_from_args(ap.Namespace(vary=GRID, sample=[], samples=None, seed=None, seeds="1-8", repeat=None))
+    c0 = time.process_time()
+    n = len(resolve("paper-platoon", sets, spec))
+    return {"measure": "resolve", "runs": n, "cpu_s": round(time.process_time() - c0, 3)}
+
+
+def monte_carlo(duration: float, runs: int, workers: int) -> dict:
+    wall, cpu, rows = timed(overrides=[f"sim.duration={duration:g}", "surface.mu_k=0.19"],
+                            sample=["surface.mu_s=uniform(0.192,0.288)"],  # mu 0.24 +- 20 %
+                            samples=runs, seed=1, workers=workers)
+    slid = sum(r["slid"] or 0 for r in rows) / len(rows)
+    return {"measure": "Monte Carlo", "runs": len(rows), "workers": workers, "wall_s": round(wall, 2),
+            "runs_per_s": round(len(rows) / wall, 2), "cpu_s_per_run": round(cpu / len(rows), 3),
+            "sim_duration_s": duration, "fraction_slid": round(slid, 3), "load_1min": os.getloadavg()[0]}
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--duration", type=float, default=None,
                    help="sim.duration of the 64-run study [s] (default: the scenario's, 16 s)")
     p.add_argument("--mc-duration", type=float, default=2.0, help="sim.duration of the Monte Carlo runs [s]")
-    p.add_argument("--mc-runs", type=int, default=1000)
+    p.add_argument("--mc-runs", type=int, default=1000, help="runs of the Monte Carlo (0: none)")
+    p.add_argument("--overhead-tasks", type=int, default=1000, help="no-op tasks of the overhead measure (0: none)")
     p.add_argument("--rounds", type=int, default=2, help="interleaved rounds of the two 64-run studies")
     args = p.parse_args()
     workers = default_workers()
     sets = [] if args.duration is None else [f"sim.duration={args.duration:g}"]
+    print(json.dumps(resolve_time(sets)), flush=True)
     walls: dict[int, list[float]] = {1: [], workers: []}
     for rep in range(args.rounds):  # interleaved: a change of the machine's load hits both alike
         for w in (1, workers):
@@ -84,19 +107,14 @@ def main() -> int:
             print(json.dumps({"measure": "64-run study", "round": rep, "workers": w, "wall_s": round(wall, 2),
                               "runs_per_s": round(64 / wall, 2), "cpu_s_per_run": round(cpu / 64, 3),
                               "load_1min": os.getloadavg()[0]}), flush=True)
-    over = overhead_per_task(workers)
-    print(json.dumps(over), flush=True)
-    wall, cpu, rows = timed(overrides=[f"sim.duration={args.mc_duration:g}", "surface.mu_k=0.19"],
-                       sample=["surface.mu_s=uniform(0.192,0.288)"],  # mu 0.24 +- 20 %
-                       samples=args.mc_runs, seed=1, workers=workers)
-    slid = sum(r["slid"] or 0 for r in rows) / len(rows)
-    print(json.dumps({"measure": "Monte Carlo", "runs": len(rows), "workers": workers, "wall_s": round(wall, 2),
-                      "runs_per_s": round(len(rows) / wall, 2), "cpu_s_per_run": round(cpu / len(rows), 3),
-                      "sim_duration_s": args.mc_duration,
-                      "fraction_slid": round(slid, 3), "load_1min": os.getloadavg()[0]}), flush=True)
+    over = overhead_per_task(workers, args.overhead_tasks) if args.overhead_tasks else None
+    if over:
+        print(json.dumps(over), flush=True)
+    if args.mc_runs:
+        print(json.dumps(monte_carlo(args.mc_duration, args.mc_runs, workers)), flush=True)
     speedup = sum(walls[1]) / sum(walls[workers])
-    print(f"speed-up {workers} workers / 1: x{speedup:.2f} over {args.rounds} interleaved rounds (cluster start included); "
-          f"Dask overhead {over['ms_per_task_per_worker']:.2f} ms per task per worker")
+    print(f"speed-up {workers} workers / 1: x{speedup:.2f} over {args.rounds} interleaved rounds (cluster start included)"
+          + (f"; Dask overhead {over['ms_per_task_per_worker']:.2f} ms per task per worker" if over else ""))
     return 0
 
 

@@ -33,9 +33,20 @@ def resolve(name_or_path: str) -> Path:
 
 
 def load_scenario(name_or_path: str, overrides=(), seed: int | None = None) -> Scenario:
+    return scenario_loader(name_or_path)(overrides, seed)
+
+
+def scenario_loader(name_or_path: str):
+    """`load(overrides, seed)` of one scenario, found once: a study loads it once per run, and
+    listing the bundled scenarios twice per load was a third of resolving a study."""
     path = resolve(name_or_path)
     bundled_name = name_or_path if path == bundled().get(name_or_path) else None
-    return load(path, overrides, seed, source=f"scenario `{bundled_name}` (bundled)" if bundled_name else None)
+    source = f"scenario `{bundled_name}` (bundled)" if bundled_name else None
+
+    def load_one(overrides=(), seed: int | None = None) -> Scenario:
+        return load(path, overrides, seed, source=source)
+
+    return load_one
 
 
 def add_arguments(p) -> None:

@@ -20,6 +20,14 @@ from platoon_sim.protocol.errors import UserError
 CONNECT_TIMEOUT = 5.0  # s to reach a --scheduler before saying it cannot be reached
 WORKER_WAIT = 30.0  # s for a cluster to have its first worker
 PACKAGE = "platoon-sim"
+# The study's LocalCluster: its workers run one CPU-bound run after another, so Dask's
+# statistical profiler (a stack sample of the running task every 10 ms, folded into a tree
+# on the worker's event loop) only costs CPU, and the numerical libraries get one thread per
+# single-threaded worker (Dask's nanny sets the OMP/MKL/OpenBLAS ones; numba's too).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.nanny.pre-spawn-environ.NUMBA_NUM_THREADS": 1,
+}
 
 
 def local_version() -> str:
@@ -76,8 +84,11 @@ def dask_client(workers: int, scheduler: str | None):
             raise UserError(f"--scheduler {scheduler}: cannot reach the Dask scheduler "
                             f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+        import dask
+
+        with dask.config.set(LOCAL_CLUSTER_CONFIG):  # the nannies hand it to the workers they start
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
         client = Client(cluster)
     try:
         yield client

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from platoon_sim.analysis import study_results as res
-from platoon_sim.coordinator.scenarios import load_scenario
+from platoon_sim.coordinator.scenarios import scenario_loader
 from platoon_sim.coordinator.study.spec import StudySpec, plan
 from platoon_sim.coordinator.study.task import run_key, run_row
 from platoon_sim.protocol.scenario.spec import to_json
@@ -57,8 +57,9 @@ class Study:
 def resolve(scenario: str, overrides: list[str], spec: StudySpec) -> list[Resolved]:
     """Every run's resolved scenario; a value out of range stops here, naming its key."""
     out = []
+    load_one = scenario_loader(scenario)
     for run in plan(spec):
-        sc = load_scenario(scenario, list(overrides) + run.overrides, run.seed)
+        sc = load_one(list(overrides) + run.overrides, run.seed)
         payload = to_json(sc)
         out.append(Resolved(run, payload, run_key(payload), sc.sim.seed))
     return out

@@ -5,6 +5,7 @@ key and lists the valid ones instead of being silently ignored.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, ClassVar, Literal
 
@@ -316,15 +317,21 @@ def _struct_for(path: list[str]) -> type | None:
     """The struct type at a dotted path, or None when the path is not a struct."""
     kind: Any = Scenario
     for part in path:
-        fields = {f.name: f.type for f in msgspec.structs.fields(kind)}
-        kind = fields.get(part)
+        kind = _field_types(kind).get(part)
         if kind is None or not (isinstance(kind, type) and issubclass(kind, msgspec.Struct)):
             return None
     return kind
 
 
+@functools.cache
+def _field_types(kind: type) -> dict[str, Any]:
+    """name -> type of a struct's fields, once per struct: msgspec.structs.fields evaluates
+    every annotation anew on each call (3 ms), which was most of resolving a study's runs."""
+    return {f.name: f.type for f in msgspec.structs.fields(kind)}
+
+
 def _field_names(kind: type) -> list[str]:
-    return [f.name for f in msgspec.structs.fields(kind)]
+    return list(_field_types(kind))
 
 
 def _check_keys(data: dict, path: list[str]) -> None:

@@ -124,3 +124,19 @@ def test_a_worker_without_platoon_sim_is_named():
     line = version_problem({"tcp://10.0.0.7:4000": importlib.metadata.PackageNotFoundError("platoon-sim")}, "0.1.0")
     assert line.startswith("Dask worker tcp://10.0.0.7:4000 has no platoon-sim")
     assert version_problem({"a": "0.1.0", "b": "0.1.0"}, "0.1.0") is None
+
+
+def _worker_setup(dask_worker):
+    import os
+
+    return "profile" in dask_worker.periodic_callbacks, os.environ.get("NUMBA_NUM_THREADS")
+
+
+def test_the_study_local_cluster_runs_its_workers_without_dask_s_profiler():
+    """Dask's profiler samples every running task's stack: on a study's workers only a cost."""
+    from platoon_sim.coordinator.study.engine import dask_client
+
+    with dask_client(2, None) as client:
+        setups = client.run(_worker_setup)
+    assert len(setups) == 2
+    assert set(setups.values()) == {(False, "1")}
