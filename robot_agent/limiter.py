@@ -14,7 +14,8 @@ limiter.adaptive_above_nominal it may also raise it, for a floor better than bel
   friction circle |(F_long, F_lat)| <= safety mu N. From the commanded motion (v, omega,
   d omega/dt) the lateral force per wheel is q = m_t |v omega + d domega| / 2; each
   wheel's longitudinal ground force, an affine function of the two torques while the
-  wheels roll (`RollingForces`), is then bounded by sqrt((safety mu N)^2 - q^2).
+  wheels roll (`RollingForces`), is then bounded by sqrt((safety mu N)^2 - q^2), with q
+  the share of the torques that are applied, not the demanded ones (`_bound`).
   Where even the steady turn does not fit, the reference's speed is lowered
   (`speed_scale`, used by the reference). docs/control.md derives it.
 Disabled, torques pass through (the reported limit is still the one that would apply).
@@ -52,6 +53,10 @@ class Motion:
     domega: float
     v_meas: float
     omega_meas: float
+
+
+BISECTIONS = 12  # of the friction circle's bound: 2^-12 of the force left by the commanded turn
+FIXED_POINT_PASSES = 4  # of the clip over the yaw rates the clipped torques lead to: ~1e-5 N
 
 
 def clip(x: float, lim: float) -> float:
@@ -120,15 +125,20 @@ class RollingForces:
         f_r, f_l = self.offsets(v, omega)
         return self.a * tau_r + self.c * tau_l + f_r, self.c * tau_r + self.a * tau_l + f_l
 
-    def clip(self, tau_r: float, tau_l: float, bound: float, v: float, omega: float) -> tuple[float, float]:
+    def clip(self, tau_r: float, tau_l: float, bound: float, v: float, omega: float,
+             omega_ahead: float | None = None) -> tuple[float, float]:
         """The torques nearest (tau_r, tau_l), wheel by wheel, whose rolling forces satisfy
-        |F_R|, |F_L| <= bound: a wheel within its band keeps its torque, a wheel outside is
-        set on the band's edge (both at once: the 2x2 linear system)."""
+        |F_R|, |F_L| <= bound at omega and at omega_ahead (the offsets move with omega; the
+        band is the intersection): a wheel within its band keeps its torque, a wheel outside
+        is set on the band's edge (both at once: the 2x2 linear system)."""
         a, c = self.a, self.c
-        f = self.offsets(v, omega)
+        f0 = self.offsets(v, omega)
+        f1 = f0 if omega_ahead is None else self.offsets(v, omega_ahead)
+        f_lo, f_hi = (min(f0[0], f1[0]), min(f0[1], f1[1])), (max(f0[0], f1[0]), max(f0[1], f1[1]))
 
         def band(i: int, other: float) -> tuple[float, float]:
-            return (-bound - f[i] - c * other) / a, (bound - f[i] - c * other) / a
+            lo, hi = (-bound - f_lo[i] - c * other) / a, (bound - f_hi[i] - c * other) / a
+            return (lo, hi) if lo <= hi else (0.5 * (lo + hi),) * 2  # bound below the offsets' spread
 
         def inside(i: int, tau: float, other: float) -> bool:
             lo, hi = band(i, other)
@@ -143,9 +153,12 @@ class RollingForces:
             ti = min(max(t[i], lo), hi)
             if inside(j, t[j], ti):
                 return (ti, t[j]) if i == 0 else (t[j], ti)
-        # both on their edges, each on the side its demand was beyond
-        s = [1.0 if (t[i] - band(i, t[1 - i])[1]) > 0 else -1.0 for i in (0, 1)]
-        rhs = (s[0] * bound - f[0], s[1] * bound - f[1])
+        # both on their edges, each on the side its demand was beyond or nearest (a wheel just
+        # inside its band can be pushed out by the other's clip, through c)
+        s = [1.0 if t[i] > 0.5 * sum(band(i, t[1 - i])) else -1.0 for i in (0, 1)]
+        rhs = [s[i] * bound - (f_hi[i] if s[i] > 0 else f_lo[i]) for i in (0, 1)]
+        if bound < 0.5 * max(f_hi[0] - f_lo[0], f_hi[1] - f_lo[1]):
+            rhs = [-0.5 * (f_hi[i] + f_lo[i]) for i in (0, 1)]
         det = a * a - c * c
         return (a * rhs[0] - c * rhs[1]) / det, (a * rhs[1] - c * rhs[0]) / det
 
@@ -192,17 +205,70 @@ class TorqueLimiter:
             return 1.0
         return speed_scale(self.params, self.turn_share * self.circle_radius(mu_estimate), v, omega)
 
+    def omega_ahead(self, motion: Motion, tau_r: float, tau_l: float) -> float:
+        """The yaw rate one horizon past the odometry's: where these torques take it by the end
+        of the period from where it already is (docs/control.md, "The lag budget")."""
+        v, w = motion.v_meas, motion.omega_meas
+        return w + self.rolling.yaw_acceleration(tau_r, tau_l, v, w) * self.horizon
+
     def lateral_share(self, motion: Motion, tau_r: float = 0.0, tau_l: float = 0.0) -> float:
-        """Lateral force per wheel [N] the turn needs: the commanded one, or, if larger, the
-        measured one with the yaw acceleration that the demanded torques would give (a hard
-        turn-in or turn-out asks for more d domega than the command's filtered rate says)."""
+        """Lateral force per wheel [N] under these torques: the commanded turn's, or, if
+        larger, the measured one's with the torques' own yaw acceleration, at the odometry's
+        omega and one horizon ahead of it."""
         p = self.params
         commanded = abs(motion.v * motion.omega + p.d * motion.domega)
         v, w = motion.v_meas, motion.omega_meas
         dw = self.rolling.yaw_acceleration(tau_r, tau_l, v, w)
-        w_ahead = w + dw * self.horizon  # the odometry's w lags, and w moves on during the period
-        measured = max(abs(v * w + p.d * dw), abs(v * w_ahead + p.d * dw))
+        measured = max(abs(v * w + p.d * dw), abs(v * self.omega_ahead(motion, tau_r, tau_l) + p.d * dw))
         return 0.5 * p.m_t * max(commanded, measured)
+
+    def worst_force(self, motion: Motion, tau_r: float, tau_l: float) -> float:
+        """max_i |F_i| of these torques' rolling forces at the odometry's omega and ahead of it."""
+        v, w = motion.v_meas, motion.omega_meas
+        ends = (self.rolling.forces(tau_r, tau_l, v, w),
+                self.rolling.forces(tau_r, tau_l, v, self.omega_ahead(motion, tau_r, tau_l)))
+        return max(abs(f) for pair in ends for f in pair)
+
+    def _applied(self, tau_r: float, tau_l: float, bound: float, motion: Motion) -> tuple[float, float]:
+        """The torques clipped to `bound` over the yaw rates they lead to: the interval from
+        the odometry's omega to omega_ahead of the clipped torques: a fixed point, the first
+        pass ahead of the demand; each pass shrinks the error ~15x (the offsets move 0.2 N
+        per rad/s, a torque difference moves omega_ahead 2.3 rad/s per N m)."""
+        v, w = motion.v_meas, motion.omega_meas
+        out = tau_r, tau_l
+        for _ in range(FIXED_POINT_PASSES):
+            out = self.rolling.clip(tau_r, tau_l, bound, v, w, self.omega_ahead(motion, *out))
+        return out
+
+    def _bound(self, radius: float, tau_r: float, tau_l: float, motion: Motion) -> tuple[float, tuple[float, float]]:
+        """The longitudinal force per wheel the turn leaves inside the circle, and the torques
+        clipped to it.
+
+        The circle has to hold for the forces that occur: those of the torques that are
+        applied, whose yaw acceleration sets the lateral share. Judged on the demanded
+        torques, a hard turn-in's demand leaves no longitudinal force, hence no yaw moment:
+        the robot cannot turn and leaves its path without a wheel slipping. So: the largest
+        b whose clipped torques have F_i^2 + q^2 <= radius^2 on both wheels at both ends of
+        the lag interval, by bisection between the demanded torques' bound and the
+        commanded turn's (or below the former)."""
+
+        def left(q: float) -> float:
+            return math.sqrt(max(radius * radius - q * q, 0.0))
+
+        def fits(b: float) -> bool:
+            t = self._applied(tau_r, tau_l, b, motion)
+            return self.worst_force(motion, *t) ** 2 + self.lateral_share(motion, *t) ** 2 <= radius * radius
+
+        start = left(self.lateral_share(motion, tau_r, tau_l))
+        first = self._applied(tau_r, tau_l, start, motion)
+        if first == (tau_r, tau_l):
+            return start, first  # nothing clipped: the demanded torques are the applied ones
+        top = left(0.5 * self.params.m_t * abs(motion.v * motion.omega + self.params.d * motion.domega))
+        lo, hi = (start, top) if fits(start) else (0.0, start)
+        for _ in range(BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+        return lo, self._applied(tau_r, tau_l, lo, motion)
 
     def __call__(self, tau_r: float, tau_l: float, mu_estimate: float | None = None,
                  motion: Motion | None = None) -> Limited:
@@ -223,11 +289,11 @@ class TorqueLimiter:
 
     def _circle(self, tau_r: float, tau_l: float, mu_estimate: float | None, motion: Motion | None) -> Limited:
         radius = self.circle_radius(mu_estimate)
-        q = self.lateral_share(motion, tau_r, tau_l) if motion is not None else 0.0
-        bound = math.sqrt(max(radius * radius - q * q, 0.0))  # longitudinal force left per wheel
+        if motion is None:  # no motion known: Eq. 4's bound on a straight line
+            bound, (out_r, out_l) = radius, self.rolling.clip(tau_r, tau_l, radius, 0.0, 0.0)
+        else:
+            bound, (out_r, out_l) = self._bound(radius, tau_r, tau_l, motion)
         limit = bound / (self.rolling.a + self.rolling.c)  # as a torque, Eq. 4's way (equal torques)
         if not self.enabled:
             return Limited(tau_r, tau_l, limit, False, False)
-        v, w = (motion.v_meas, motion.omega_meas) if motion is not None else (0.0, 0.0)
-        out_r, out_l = self.rolling.clip(tau_r, tau_l, bound, v, w)
         return Limited(out_r, out_l, limit, out_r != tau_r, out_l != tau_l)

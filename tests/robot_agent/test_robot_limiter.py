@@ -53,36 +53,70 @@ def test_straight_line_is_eq4():
         assert (small.tau_r, small.tau_l) == (0.05, -0.03) and not (small.saturated_r or small.saturated_l)
 
 
+HORIZON = 0.03  # the robot's: odometry lag (half a 4-step window) plus the period, at 10 ms
+
+
+def yaw_acceleration(tau_r: float, tau_l: float, v: float, w: float) -> float:
+    """The rolling ODE's dw (docs/model.md section 3), independent of the limiter's code."""
+    return (P.b * (tau_r - tau_l) / P.r - P.m_t * P.d * w * v) / P.I_eff
+
+
+def applied_share(v, w, dw, vm, wm, tau_r, tau_l) -> tuple[float, float]:
+    """(q, omega one horizon ahead) of the torques that are applied: q = m_t |v w + d dw| / 2 of
+    the commanded motion, or of the measured one with these torques' yaw acceleration, at
+    the odometry's omega and one horizon ahead, whichever is largest."""
+    dw_a = yaw_acceleration(tau_r, tau_l, vm, wm)
+    w_ahead = wm + HORIZON * dw_a
+    q = 0.5 * P.m_t * max(abs(v * w + P.d * dw), abs(vm * wm + P.d * dw_a), abs(vm * w_ahead + P.d * dw_a))
+    return q, w_ahead
+
+
 def test_every_wheel_stays_inside_its_friction_circle():
-    """Random turns and demands: the limited torques' rolling forces satisfy
-    F_i^2 + q^2 <= (safety mu N)^2, q = m_t |v w + d dw| / 2 of the commanded motion (or of
-    the measured one with the demanded torques' yaw acceleration, if larger); a wheel that
-    was cut sits on its circle, a wheel that was not keeps its torque."""
+    """Random turns and demands: the forces that occur, those of the applied torques, satisfy
+    F_i^2 + q^2 <= (safety mu N)^2 on both wheels, at the odometry's omega and one horizon
+    ahead of it, with q the lateral share of the applied torques' own yaw acceleration; the
+    limit is the largest that does (a cut wheel sits on its circle, to the bisection's
+    resolution), and a wheel that was not cut keeps its torque."""
     rng = np.random.default_rng(7)
     cut_seen = 0
     for _ in range(400):
         safety = rng.choice([1.0, 0.8])
-        lim = circle(safety=safety)
+        lim = TorqueLimiter(P, LimiterConfig(mode="friction_circle", safety=safety), horizon=HORIZON)
         v, w, dw = rng.uniform(-0.9, 0.9), rng.uniform(-2.0, 2.0), rng.uniform(-4.0, 4.0)
         vm, wm = v + rng.normal(0, 0.05), w + rng.normal(0, 0.1)
         radius = safety * MU * N
         demand = rng.uniform(-0.13, 0.13, 2)
-        # the measured turn with the yaw acceleration the demanded torques give (rolling ODE)
-        dw_demand = (P.b * (demand[0] - demand[1]) / P.r - P.m_t * P.d * wm * vm) / P.I_eff
-        q = 0.5 * P.m_t * max(abs(v * w + P.d * dw), abs(vm * wm + P.d * dw_demand))
-        if q >= radius:
-            continue
         out = lim(*demand, motion=Motion(v, w, dw, vm, wm))
-        forces = rolling_forces(out.tau_r, out.tau_l, vm, wm)
-        for f, tau, d, cut in zip(forces, (out.tau_r, out.tau_l), demand, (out.saturated_r, out.saturated_l)):
-            assert f * f + q * q <= radius * radius * (1 + 1e-9)
+        q, w_ahead = applied_share(v, w, dw, vm, wm, out.tau_r, out.tau_l)
+        if q >= radius:  # not even zero longitudinal force fits: nothing to check
+            continue
+        ends = (rolling_forces(out.tau_r, out.tau_l, vm, wm), rolling_forces(out.tau_r, out.tau_l, vm, w_ahead))
+        for i, (tau, d, cut) in enumerate(zip((out.tau_r, out.tau_l), demand, (out.saturated_r, out.saturated_l))):
+            worst = max(abs(end[i]) for end in ends)
+            assert worst * worst + q * q <= radius * radius * (1 + 1e-9)
             if cut:
                 cut_seen += 1
-                assert math.hypot(f, q) == pytest.approx(radius, rel=1e-9)
+                assert math.hypot(worst, q) == pytest.approx(radius, rel=2e-3)
+                assert out.limit * P.traction_per_torque == pytest.approx(worst, rel=5e-3, abs=1e-3)
             else:
                 assert tau == d
-        assert out.limit == pytest.approx(math.sqrt(radius ** 2 - q ** 2) / P.traction_per_torque, rel=1e-12)
     assert cut_seen > 50
+
+
+def test_a_hard_turn_in_keeps_the_force_difference_that_turns():
+    """A turn-in whose demanded torques' yaw acceleration alone would fill the circle: judged on
+    the demand the bound would be 0 and the wheels could make no yaw moment. Judged on the
+    applied torques the robot keeps turning, as hard as the circle allows, whatever the
+    excess of the demand."""
+    lim = TorqueLimiter(P, LimiterConfig(mode="friction_circle", safety=0.97), horizon=HORIZON)
+    motion = Motion(0.8, 1.0, 3.0, 0.8, 0.9)
+    radius = 0.97 * MU * N
+    outs = [lim(d, -d, motion=motion) for d in (0.08, 0.1)]
+    for out, d in zip(outs, (0.08, 0.1)):
+        assert applied_share(*motion.__dict__.values(), d, -d)[0] >= radius  # the demand's share fills it
+        assert out.limit > 0.5 * radius / P.traction_per_torque
+        assert yaw_acceleration(out.tau_r, out.tau_l, 0.8, 0.9) > 4.0  # the commanded turn needs 3
+    assert outs[0].tau_r - outs[0].tau_l == pytest.approx(outs[1].tau_r - outs[1].tau_l, rel=2e-3)
 
 
 def test_turn_too_tight_for_the_circle_leaves_no_longitudinal_force():

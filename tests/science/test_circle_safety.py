@@ -1,7 +1,9 @@
 """What the friction-circle claim on `curve-circle` counts on (docs/results.md, "Curved
 paths"): the limit keeps the wheels inside safety x mu_nominal, so no wheel slips on a
-floor whose grip is above that, and the limit needs safety < 1 to hold on a floor exactly
-at mu_nominal. In-process runs of the 15 s scenario on a uniform floor, identical tyres."""
+floor whose grip is above that by the limiter's own error (the odometry's quantisation and
+what is left of its lag: 0.5 %), and the limit needs safety < 1 to hold on a floor exactly
+at mu_nominal. In-process runs of the 15 s scenario on a uniform floor, identical tyres.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -26,10 +28,24 @@ def test_curve_circle_keeps_a_margin_below_the_circle():
     assert _slip("limiter.safety=1.0") > 0.5  # on the circle itself the wheels micro-slip
 
 
+MARGIN = 1.005  # the limiter's own error, as a share of grip (docs/control.md, "The lag budget")
+
+
 @pytest.mark.parametrize("mu, slips", [(0.234, False), (0.225, True)])
 def test_no_slip_holds_down_to_safety_times_the_nominal_grip(mu, slips):
-    """0.97 x 0.24 = 0.2328: a floor above it keeps every wheel rolling, one below does not."""
+    """0.234 = 1.005 x 0.97 x 0.24: a floor above it keeps every wheel rolling, one 3 % below
+    0.97 x 0.24 does not."""
     assert (_slip(f"surface.mu_s={mu}", f"surface.mu_k={mu}") > 0.0) is slips
+
+
+@pytest.mark.parametrize("safety", [0.9, 0.8])
+def test_the_margin_is_the_same_for_a_smaller_circle(safety):
+    """The claim scales with the circle: safety x mu_nominal x 1.005 keeps every wheel rolling
+    at safety 0.9 and 0.8 too (a smaller circle no longer costs the path), and a floor 3 %
+    below safety x mu_nominal slides."""
+    for ratio, slips in ((MARGIN, False), (0.97, True)):
+        mu = ratio * safety * 0.24
+        assert (_slip(f"limiter.safety={safety}", f"surface.mu_s={mu}", f"surface.mu_k={mu}") > 0.0) is slips, ratio
 
 
 def _planned_path(sc, dt: float = 0.01) -> np.ndarray:
@@ -51,17 +67,15 @@ def _distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     return np.hypot(*(rel - u[..., None] * d).transpose(2, 0, 1)).min(axis=1)
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (docs/results.md, 'Why a smaller circle loses the "
-                   "path'): the lateral share of the demanded torques leaves no force to turn with")
-def test_a_smaller_circle_slows_the_turn_instead_of_losing_the_path():
-    """With safety 0.9 the limit leaves less longitudinal force in the turn, and the leader
-    should still turn with it: no wheel slips and it stays within a few cm of its planned
-    arcs (the arcs begin with a step in curvature that no bounded force follows exactly:
-    3.7 cm at the bundled 0.97). Today it goes straight off the first arc, 1.8 m off its
-    path; strict, so the fix has to remove the mark."""
-    sc = load_scenario("curve-circle", ["limiter.safety=0.9"])
+@pytest.mark.parametrize("safety, within", [(0.97, 0.045), (0.9, 0.065), (0.8, 0.10)])
+def test_a_smaller_circle_slows_the_turn_instead_of_losing_the_path(safety, within):
+    """With a smaller circle the limit leaves less longitudinal force in the turn, and the
+    leader still turns with it: no wheel slips and it stays within centimetres of its
+    planned arcs (the arcs begin with a step in curvature that no bounded force follows
+    exactly: 3.7 cm at the bundled 0.97, 5.3 at 0.9, 8.8 at 0.8). Judged on the demanded
+    torques' lateral share, it went straight off the first arc at 0.95 and below."""
+    sc = load_scenario("curve-circle", [f"limiter.safety={safety}"])
     res = run_inprocess(sc)
     assert not res.trace["slipping"].any()
     off = _distance(res.trace["truth_pose"][:, 0, :2], _planned_path(sc))
-    assert off.max() < 0.07, f"the leader left its path by {off.max():.3f} m"
-
+    assert off.max() < within, f"the leader left its path by {off.max():.3f} m"
