@@ -15,7 +15,9 @@ limiter.adaptive_above_nominal it may also raise it, for a floor better than bel
   d omega/dt) the lateral force per wheel is q = m_t |v omega + d domega| / 2; each
   wheel's longitudinal ground force, an affine function of the two torques while the
   wheels roll (`RollingForces`), is then bounded by sqrt((safety mu N)^2 - q^2), with q
-  the share of the torques that are applied, not the demanded ones (`_bound`).
+  the share of the torques that are applied, not the demanded ones (`_bound`), and both
+  q and the forces taken over the yaw rates from the odometry's to one horizon ahead (the
+  odometry's lag plus the period: the lag budget).
   Where even the steady turn does not fit, the reference's speed is lowered
   (`speed_scale`, used by the reference). docs/control.md derives it.
 Disabled, torques pass through (the reported limit is still the one that would apply).
@@ -56,7 +58,7 @@ class Motion:
 
 
 BISECTIONS = 12  # of the friction circle's bound: 2^-12 of the force left by the commanded turn
-FIXED_POINT_PASSES = 4  # of the clip over the yaw rates the clipped torques lead to: ~1e-5 N
+FIXED_POINT_PASSES = 4  # at most, of the clip over the yaw rates the clipped torques lead to: ~1e-5 N
 
 
 def clip(x: float, lim: float) -> float:
@@ -107,19 +109,20 @@ class RollingForces:
         k = p.I_wy / p.r ** 3
         self.a = 1.0 / p.r - k * (1.0 / p.m_eff + p.b ** 2 / p.I_eff)
         self.c = -k * (1.0 / p.m_eff - p.b ** 2 / p.I_eff)
+        # the derived parameters once (they are computed properties; the limiter calls these often)
+        self._md, self._bmd, self._b, self._r = p.m_t * p.d, -p.b * p.m_t * p.d, p.b, p.r
+        self._m_eff, self._I_eff, self._s = p.m_eff, p.I_eff, p.I_wy / p.r ** 2
 
     def offsets(self, v: float, omega: float) -> tuple[float, float]:
         """(f_R, f_L): the ground forces at zero torque, from the motion's own inertia terms."""
-        p = self.p
-        dv0 = p.m_t * p.d * omega * omega / p.m_eff
-        bdw0 = -p.b * p.m_t * p.d * omega * v / p.I_eff
-        s = p.I_wy / p.r ** 2
+        dv0 = self._md * omega * omega / self._m_eff
+        bdw0 = self._bmd * omega * v / self._I_eff
+        s = self._s
         return -s * (dv0 + bdw0), -s * (dv0 - bdw0)
 
     def yaw_acceleration(self, tau_r: float, tau_l: float, v: float, omega: float) -> float:
         """domega/dt of the rolling robot under these torques."""
-        p = self.p
-        return (p.b * (tau_r - tau_l) / p.r - p.m_t * p.d * omega * v) / p.I_eff
+        return (self._b * (tau_r - tau_l) / self._r - self._md * omega * v) / self._I_eff
 
     def forces(self, tau_r: float, tau_l: float, v: float, omega: float) -> tuple[float, float]:
         f_r, f_l = self.offsets(v, omega)
@@ -180,6 +183,7 @@ class TorqueLimiter:
         self.above_nominal = config.adaptive_above_nominal
         self.turn_share = config.turn_share
         self.rolling = RollingForces(params)
+        self._d, self._half_m = params.d, 0.5 * params.m_t
 
     def mu(self, mu_estimate: float | None = None) -> float:
         """The mu the limit is computed from."""
@@ -215,12 +219,12 @@ class TorqueLimiter:
         """Lateral force per wheel [N] under these torques: the commanded turn's, or, if
         larger, the measured one's with the torques' own yaw acceleration, at the odometry's
         omega and one horizon ahead of it."""
-        p = self.params
-        commanded = abs(motion.v * motion.omega + p.d * motion.domega)
+        d = self._d
+        commanded = abs(motion.v * motion.omega + d * motion.domega)
         v, w = motion.v_meas, motion.omega_meas
         dw = self.rolling.yaw_acceleration(tau_r, tau_l, v, w)
-        measured = max(abs(v * w + p.d * dw), abs(v * self.omega_ahead(motion, tau_r, tau_l) + p.d * dw))
-        return 0.5 * p.m_t * max(commanded, measured)
+        measured = max(abs(v * w + d * dw), abs(v * (w + dw * self.horizon) + d * dw))
+        return self._half_m * max(commanded, measured)
 
     def worst_force(self, motion: Motion, tau_r: float, tau_l: float) -> float:
         """max_i |F_i| of these torques' rolling forces at the odometry's omega and ahead of it."""
@@ -237,7 +241,9 @@ class TorqueLimiter:
         v, w = motion.v_meas, motion.omega_meas
         out = tau_r, tau_l
         for _ in range(FIXED_POINT_PASSES):
-            out = self.rolling.clip(tau_r, tau_l, bound, v, w, self.omega_ahead(motion, *out))
+            last, out = out, self.rolling.clip(tau_r, tau_l, bound, v, w, self.omega_ahead(motion, *out))
+            if abs(out[0] - last[0]) + abs(out[1] - last[1]) < 1e-9:  # 1e-8 N: converged
+                break
         return out
 
     def _bound(self, radius: float, tau_r: float, tau_l: float, motion: Motion) -> tuple[float, tuple[float, float]]:
