@@ -100,7 +100,7 @@ def _quadratic_fit(ts: list[float], ys: list[float]) -> tuple[float, float, floa
     n = len(ts)
     tm = sum(ts) / n
     ym = sum(ys) / n
-    s2 = s3 = s4 = sy = suy = su2y = 0.0
+    s2 = s3 = s4 = suy = su2y = 0.0
     for t, y in zip(ts, ys):
         u = t - tm
         u2 = u * u

@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 
 import numba
-import numpy as np
 
 # Relative tolerance by which a sticking impulse may touch the disk boundary (round-off).
 STICK_TOL = 1e-10
