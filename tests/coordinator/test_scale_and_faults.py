@@ -68,13 +68,18 @@ def test_realtime_run_that_cannot_keep_up_reports_misses_and_what_is_missing(tmp
 
 def test_realtime_starts_its_clock_once_every_robot_answered_step_zero(tmp_path):
     """A robot slow to give its first answer (here stalled 0.5 s in step 0) delays the
-    start instead of missing the first 50 deadlines: the first exchange sets up links."""
+    start instead of missing the first 50 deadlines: the first exchange sets up links.
+
+    The misses are judged against the other robots': a busy machine makes all three miss
+    alike (~25 each seen on a loaded 2-core machine), while a start that does not wait makes
+    the stalled robot alone miss its 50 (seen: 58-62 against 9-32 for the others)."""
     run = Run(tmp_path, "paper-platoon", "sim.duration=1.0", "sim.mode=\"realtime\"",
               "faults=[{kind=\"stall\", robot=2, t=0.0, duration=0.5}]")
     code, result, err = run.wait(timeout=120)
     assert code == 0, err
     assert not any(r["failed"] for r in result["robots"])
-    assert result["deadline_misses_by_robot"][1] <= 5, result["deadline_misses_by_robot"]  # ~50 before
+    by_robot = result["deadline_misses_by_robot"]
+    assert by_robot[1] <= max(by_robot[0], by_robot[2]) + 10, by_robot  # the stall is not robot 2's alone
     truth = sorted(read_mcap(run.mcap)[f"{run.namespace}/world/truth"])  # by log time (simulation)
     received = [wall for _, wall, _ in truth]  # the recorder's wall clock (when it took them)
     assert received[1] - received[0] > 0.3e9  # step 1 waited for robot 2's first answer (0.5 s)
