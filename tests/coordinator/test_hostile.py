@@ -153,9 +153,11 @@ def stop_child_for(run: Run, role: str, rid: int | None, after: float, seconds: 
 
 
 def test_sigstop_of_one_robot_fails_only_it_and_it_rejoins(tmp_path):
-    run = Run(tmp_path, "paper-platoon", "sim.duration=40", "sim.lockstep_timeout=1.5",
+    """Stopped 1 s longer than the lockstep timeout; the run is long enough that at ~6x real
+    time (two robots left while robot 2 is failed) some 15 s of it remain for the rejoin."""
+    run = Run(tmp_path, "paper-platoon", "sim.duration=24", "sim.lockstep_timeout=1.5",
               "sim.neighbour_timeout=0.7")
-    stop_child_for(run, "robot", 2, after=0.5, seconds=5.0)
+    stop_child_for(run, "robot", 2, after=0.5, seconds=2.5)
     code, result, err = run.wait(timeout=180)
     assert result["complete"], err
     robots = {r["id"]: r for r in result["robots"]}
