@@ -25,8 +25,13 @@ pytestmark = pytest.mark.integration
 
 
 def _env() -> dict:
-    """The environment without anything that would put the checkout on sys.path."""
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME")}
+    """The environment without anything that would put the checkout on sys.path.
+
+    Bytecode may be written (PYTHONDONTWRITEBYTECODE dropped): the fresh venv is the test's
+    own, installed without it (`--no-compile`), so the first process to import a module
+    compiles it for all the later ones instead of every process compiling numpy & co. again."""
+    drop = ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME", "PYTHONDONTWRITEBYTECODE")
+    env = {k: v for k, v in os.environ.items() if k not in drop}
     env["PYTHONUNBUFFERED"] = "1"
     env["PIP_NO_INDEX"] = "1"  # prove it installs offline
     return env
