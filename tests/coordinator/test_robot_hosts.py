@@ -98,7 +98,8 @@ def _host_pid(run: Run, ids: str) -> int | None:
 
 
 def test_a_host_that_dies_fails_exactly_its_robots_and_the_run_names_them(tmp_path):
-    run = Run(tmp_path, "paper-platoon", "robots.count=4", "sim.duration=10", "robots.per_process=2")
+    # killed as soon as the clock runs: 4 s of lockstep (~1.3 s at 3x real time) is plenty
+    run = Run(tmp_path, "paper-platoon", "robots.count=4", "sim.duration=4", "robots.per_process=2")
     assert run.wait_started(), "the run did not start"
     pid = _host_pid(run, "3-4")
     assert pid is not None
@@ -110,7 +111,7 @@ def test_a_host_that_dies_fails_exactly_its_robots_and_the_run_names_them(tmp_pa
     assert failed == {3, 4}
     assert "robot host 3-4 (exit status -9: robots 3, 4)" in err, err
     assert [r["failed"] for r in result["robots"]] == [False, False, True, True]
-    assert len(topics[f"{run.namespace}/robot/1/state"]) == len(topics[f"{run.namespace}/robot/2/state"]) == 1000
+    assert len(topics[f"{run.namespace}/robot/1/state"]) == len(topics[f"{run.namespace}/robot/2/state"]) == 400
 
 
 def test_a_stalled_agent_does_not_hold_back_its_host_neighbours_in_real_time(tmp_path):
