@@ -9,42 +9,60 @@ report of missing messages), for the run's last line and exit status.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from platoon_sim.protocol.wire.keys import CLOCK_EVERY
 
 SETTLE_S = 0.3  # wall s a summary waits for the clock to show the world stopped at it
+MAX_PENDING = 32  # distinct summaries waiting to settle; more at once are rejected as they come
 
 
 @dataclass
 class SummaryGate:
+    """Summaries are judged each on its own: a forged one arriving after the world's real
+    one (an outsider publishing every 50 ms) neither displaces it nor restarts its settling,
+    so it cannot delay the end; an identical copy keeps the first one's arrival."""
+
     steps: int  # the scenario's steps
-    pending: object = None  # a WorldSummary not yet taken
-    pending_at: float = 0.0
+    pending: dict = field(default_factory=dict)  # repr -> (WorldSummary, arrival), oldest first
     clock: int = 0  # the newest clock step seen
 
-    def on_summary(self, msg, now: float) -> None:
-        self.pending, self.pending_at = msg, now
+    def on_summary(self, msg, now: float) -> str | None:
+        """Hold `msg` to settle; why it is rejected at once, if it is."""
+        if msg.complete and msg.step != self.steps:
+            return f"a complete summary at step {msg.step} of a run of {self.steps}"
+        if self.clock > msg.step:
+            return f"a summary at step {msg.step} while the world's clock is at step {self.clock}"
+        key = repr(msg)
+        if key not in self.pending:
+            if len(self.pending) >= MAX_PENDING:
+                return f"more than {MAX_PENDING} summaries waiting to settle"
+            self.pending[key] = (msg, now)
+        return None
 
     def on_clock(self, step: int) -> None:
         self.clock = step
 
-    def decide(self, now: float):
-        """(summary taken, None), (None, why it is rejected) or (None, None) to wait."""
-        msg = self.pending
-        if msg is None:
-            return None, None
-        why = None
-        if msg.complete and msg.step != self.steps:
-            why = f"a complete summary at step {msg.step} of a run of {self.steps}"
-        elif self.clock > msg.step:
-            why = f"a summary at step {msg.step} while the world's clock is at step {self.clock}"
-        elif now - self.pending_at < SETTLE_S:
-            return None, None
-        elif self.clock < msg.step - CLOCK_EVERY:
-            why = f"a summary at step {msg.step} while the world's clock is at step {self.clock}"
-        self.pending = None
-        return (None, why) if why else (msg, None)
+    def decide(self, now: float) -> tuple[object, list[str]]:
+        """(the first summary that settled and fits the clock, or None; why each one dropped
+        now was rejected). The others wait."""
+        taken, whys = None, []
+        for key, (msg, at) in list(self.pending.items()):
+            why = None
+            if self.clock > msg.step:
+                why = f"a summary at step {msg.step} while the world's clock is at step {self.clock}"
+            elif now - at < SETTLE_S:
+                continue
+            elif self.clock < msg.step - CLOCK_EVERY:
+                why = f"a summary at step {msg.step} while the world's clock is at step {self.clock}"
+            elif taken is None:
+                taken = msg
+            else:
+                continue
+            del self.pending[key]
+            if why:
+                whys.append(why)
+        return taken, whys
 
 
 def recording_fault(record_returncode: int | None, record_log_tail: str, completeness: dict | None) -> str | None:

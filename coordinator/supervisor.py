@@ -118,16 +118,18 @@ class Coordinator:
 
     def on_world_summary(self, msg: WorldSummary, key: str) -> None:
         with self.lock:
-            self.gate.on_summary(msg, time.monotonic())
+            why = self.gate.on_summary(msg, time.monotonic())
+        if why is not None:
+            self.node.reject(key, f"WorldSummary: {why}")
 
     def take_summary(self, now: float) -> None:
         """The pending world summary, once it fits the clock (else it is a rejection)."""
         with self.lock:
-            msg, why = self.gate.decide(now)
+            msg, whys = self.gate.decide(now)
             if msg is not None:
                 self.world_summary = msg
                 self.step, self.t = msg.step, msg.t
-        if why is not None:
+        for why in whys:
             self.node.reject(self.node.keys.summary, f"WorldSummary: {why}")
         if msg is not None and msg.complete:
             self.complete.set()

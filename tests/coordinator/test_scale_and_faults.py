@@ -155,15 +155,19 @@ def test_a_world_summary_is_the_end_only_when_it_fits_the_clock():
 
     gate = SummaryGate(800)
     gate.on_clock(101)
-    gate.on_summary(summary(800), 0.0)
-    assert gate.decide(SETTLE_S + 0.1)[1] and gate.pending is None  # clock far behind
-    gate.on_summary(summary(101, complete=True), 0.0)
-    assert "complete summary at step 101" in gate.decide(0.0)[1]
+    assert gate.on_summary(summary(800), 0.0) is None
+    assert gate.decide(SETTLE_S + 0.1)[1] and not gate.pending  # clock far behind
+    assert "complete summary at step 101" in gate.on_summary(summary(101, complete=True), 0.0)
     gate.on_summary(summary(101, complete=False), 0.0)
     gate.on_clock(111)  # the world is still stepping
-    assert "clock is at step 111" in gate.decide(0.1)[1]
+    assert "clock is at step 111" in gate.decide(0.1)[1][0]
     gate.on_clock(800)
-    gate.on_summary(summary(800), 1.0)
-    assert gate.decide(1.0) == (None, None)  # settling
-    taken, why = gate.decide(1.0 + SETTLE_S)
-    assert why is None and taken.step == 800
+    real = WorldSummary(step=800, t=8.0, steps=800, complete=True, mode="lockstep", deadline_misses=3)
+    gate.on_summary(real, 1.0)
+    assert gate.decide(1.0) == (None, [])  # settling
+    # an outsider's summaries after the real one, every 50 ms: none displaces it or delays it
+    for i in range(1, 6):
+        gate.on_summary(summary(800), 1.0 + 0.05 * i)
+        assert "clock is at step 800" in gate.on_summary(summary(101, complete=False), 1.0 + 0.05 * i)
+    taken, whys = gate.decide(1.0 + SETTLE_S)
+    assert whys == [] and taken is real
