@@ -139,16 +139,21 @@ class Recorder:
 
     def on_batch(self, batch: list[tuple[str, bytes, int]]) -> None:
         """Every message of a batch: one that cannot be handled is rejected alone (never the
-        batch with it); a failing write (a full disk) is raised, for the process to report."""
+        batch with it); a failing write (a full disk) is raised after the batch, for the
+        process to report, so that the rest of it is still seen (the world's summary and the
+        coordinator's stop, which end the recording)."""
+        failed: OSError | None = None
         with self.writer.lock:
             one = self._on_message
             for key, data, wall_ns in batch:
                 try:
                     one(key, data, wall_ns)
-                except OSError:
-                    raise
+                except OSError as exc:
+                    failed = failed or exc
                 except Exception as exc:  # a bug or a hostile payload: count it, keep the rest
                     self._reject(key, f"could not be handled: {type(exc).__name__}", data, wall_ns)
+        if failed is not None:
+            raise failed
 
     def on_message(self, key: str, data: bytes, wall_ns: int | None = None) -> None:
         with self.writer.lock:
@@ -191,6 +196,12 @@ class Recorder:
             if why is not None:
                 self._reject(key, f"{kind.__name__}: {why}", data, wall_ns)
                 return
+        if route.last:  # before the writes: a file that cannot grow must not keep us from the end
+            if isinstance(msg, WorldSummary):
+                self.world_summary = msg
+                self.summary_at = time.monotonic()
+            elif msg.command == "stop" and self.stop_requested_at is None:
+                self.stop_requested_at = time.monotonic()
         if route.has_t:
             self.sim_time = float(msg.t)
         if self.sim_time != self._log_t:  # messages of one step share their time
@@ -207,12 +218,6 @@ class Recorder:
             for topic, name, payload in route.derive(msg):
                 if match is None or self.wanted(topic):
                     w.write(topic, log_ns, wall_ns, payload, name, FOXGLOVE_SCHEMAS[name])
-        if route.last:
-            if isinstance(msg, WorldSummary):
-                self.world_summary = msg
-                self.summary_at = time.monotonic()
-            elif msg.command == "stop" and self.stop_requested_at is None:
-                self.stop_requested_at = time.monotonic()
 
     def _untyped(self, key: str, data: bytes, wall_ns: int, keep: bool) -> None:
         """A key without a known type: kept if it is JSON at all (on a bounded number of keys)."""
