@@ -29,6 +29,7 @@ from platoon_sim.protocol.scenario.spec import Scenario
 # robots; from this many on the coordinator is the run's zenoh router. 30 robots stay a mesh,
 # which keeps the ring peer to peer: the hub is no faster for them (docs/runtime.md)
 HUB_FROM = 31
+STARTUP_STOP_GRACE = 1.0  # s a child may take to stop on its own when the run never started
 
 
 def _foxglove_address(text: str) -> str:
@@ -206,6 +207,7 @@ def run(args) -> int:
     coord = Coordinator(node, plan.sc, console, plan.quiet, live_summary=not (plan.record and not plan.attach))
     node.announce()  # children watch this token: when it goes they stop (no orphans)
     launcher = None
+    interrupted = None  # None until the clock started
     try:
         if not plan.attach:
             launcher = _start_children(plan, coord)
@@ -221,8 +223,9 @@ def run(args) -> int:
         interrupted = supervise(coord, plan.sc, launcher, stop, console, plan.quiet)
     finally:
         coord.control("stop")
-        if launcher is not None:
-            launcher.stop_all(grace=15.0)
+        if launcher is not None:  # a run given up before its start has nothing to finish, and
+            # children still starting up may have missed the stop: SIGTERM ends them cleanly
+            launcher.stop_all(grace=15.0 if interrupted is not None else STARTUP_STOP_GRACE)
         coord.close()
         node.close()
         if fresh_set:
