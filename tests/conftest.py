@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from tests.helpers.processes import free_port
+from tests.helpers.runs import SharedRuns
 
 # The `platoon_run` fixture. The `pytest11` entry point already loads it where the package is
 # installed; naming it here too keeps it available without the install (pytest loads it once).
@@ -19,3 +20,9 @@ def port() -> int:
 @pytest.fixture
 def endpoint(port) -> str:
     return f"tcp/127.0.0.1:{port}"
+
+
+@pytest.fixture(scope="session")
+def shared_runs(tmp_path_factory) -> SharedRuns:
+    """`shared_runs(("paper-platoon",), ("spill-adaptive",))`: finished runs, one per session."""
+    return SharedRuns(tmp_path_factory.mktemp("shared-runs"))

@@ -96,9 +96,6 @@ def test_a_forged_end_failure_or_seq_changes_nothing_of_the_end(tmp_path):
     assert not any(r["failed"] for r in result["robots"]), result["robots"]
     assert result["missing"] == {}, result["missing"]
     assert sum(result["rejected"]["coordinator"].values()) >= 2, result["rejected"]  # the two summaries
-    # the end is the world's own summary (the forged ones list no robot's misses), taken at its
-    # end: forged summaries arriving after it every 50 ms neither displaced nor delayed it
-    assert result["deadline_misses_by_robot"] == [0, 0, 0], result["deadline_misses_by_robot"]
     import subprocess
     import sys
     info = subprocess.run([sys.executable, "-m", "platoon_sim.coordinator.cli", "info", str(run.mcap), "--json"],

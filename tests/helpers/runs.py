@@ -99,6 +99,7 @@ class Recorded:
     def __init__(self, run: Run):
         code, result, err = run.wait(timeout=240)
         assert code == 0, err
+        self.run = run
         self.result = result
         # `--json` writes null for a missing number (the leader's spacing): NaN here, as numbers
         self.robots = {r["id"]: {k: np.nan if v is None else v for k, v in r.items()} for r in result["robots"]}
@@ -131,3 +132,21 @@ class Recorded:
 
     def max(self, key: str) -> float:
         return max(r[key] for r in self.robots.values())
+
+
+class SharedRuns:
+    """Finished runs of the bundled scenarios, one per (scenario, sets), shared by every test
+    of the session that reads the same run (read-only: `Recorded` arrays and the MCAP file):
+    the paper's platoon and the adaptive spill are read by three test files."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = tmp
+        self.done: dict[tuple[str, ...], Recorded] = {}
+
+    def __call__(self, *specs: tuple[str, ...]) -> list[Recorded]:
+        """`Recorded` of each (scenario, *sets); those not run yet start together."""
+        started = {spec: Run(self.tmp, spec[0], *spec[1:], name=f"shared{len(self.done) + i}")
+                   for i, spec in enumerate(dict.fromkeys(s for s in specs if s not in self.done))}
+        for spec, run in started.items():
+            self.done[spec] = Recorded(run)
+        return [self.done[spec] for spec in specs]

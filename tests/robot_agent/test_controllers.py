@@ -17,7 +17,6 @@ from platoon_sim.robot_agent.controllers import (CONTROLLERS, ControlInput, Cont
 from platoon_sim.robot_agent.core import RobotCore
 from platoon_sim.robot_agent.odometry import OdometryState
 from platoon_sim.robot_agent.reference import Reference
-from tests.helpers.runs import Recorded, Run
 
 
 def test_control_mode_picks_the_controller():
@@ -122,10 +121,9 @@ def test_cacc_chain_settles_on_the_time_gap():
 
 
 @pytest.mark.integration
-def test_compare_puts_two_controllers_side_by_side(tmp_path, capsys):
-    track = Run(tmp_path, "paper-platoon", name="track")
-    cacc = Run(tmp_path, "paper-platoon", 'control.mode="cacc"', name="cacc")
-    a, b = Recorded(track), Recorded(cacc)
+def test_compare_puts_two_controllers_side_by_side(shared_runs, capsys):
+    a, b = shared_runs(("paper-platoon",), ("paper-platoon", 'control.mode="cacc"'))
+    track, cacc = a.run, b.run
     # during the 0.22 m/s cruise (9.7 s to 13.5 s) the CACC keeps spacing + h v, the paper spacing
     k = int(np.searchsorted(b.t, 13.4))
     v = 0.22
@@ -133,7 +131,8 @@ def test_compare_puts_two_controllers_side_by_side(tmp_path, capsys):
         assert rec.x[k, :-1] - rec.x[k, 1:] == pytest.approx(gap, abs=0.015)
     assert main(["compare", str(track.mcap), str(cacc.mcap)]) == 0
     out = capsys.readouterr().out
-    assert "controller track" in out and "controller cacc, h 0.5 s" in out
-    assert "control.mode: track -> cacc" in out
+    words = " ".join(out.split())  # the console wraps long lines where the file names end
+    assert "controller track" in words and "controller cacc, h 0.5 s" in words
+    assert "control.mode: track -> cacc" in words
     row = next(line for line in out.splitlines() if line.strip("│ ").startswith("all"))
     assert math.isfinite(float(row.split("│")[6]))  # spacing RMS of B, against its own policy

@@ -16,7 +16,7 @@ from platoon_sim.coordinator.scenarios import load_scenario
 from platoon_sim.protocol.wire.messages import FrictionObservation
 from platoon_sim.robot_agent.estimator import MARGIN_REL, PRIOR_REL
 from platoon_sim.robot_agent.friction_map import MAP_DELAY_STEPS, Carry, FrictionMap, MapInbox
-from tests.helpers.runs import Recorded, Run, read_mcap
+from tests.helpers.runs import Recorded, read_mcap
 
 NOMINAL = 0.24
 SIGMA = 0.0072
@@ -142,10 +142,9 @@ def _finished(rec: Recorded) -> float:
 
 
 @pytest.mark.integration
-def test_shared_map_on_the_spill(tmp_path, capsys):
-    shared_run = Run(tmp_path, "spill", "estimator.shared_map=true", name="shared")
-    alone_run = Run(tmp_path, "spill-adaptive", name="alone")
-    shared, alone = Recorded(shared_run), Recorded(alone_run)
+def test_shared_map_on_the_spill(shared_runs, tmp_path, capsys):
+    shared, alone = shared_runs(("spill", "estimator.shared_map=true"), ("spill-adaptive",))
+    shared_run = shared.run
     topics = read_mcap(shared_run.mcap)
     ns = shared_run.namespace
     observations = [json.loads(p) for rid in (1, 2, 3) for _, _, p in topics.get(f"{ns}/robot/{rid}/friction", [])]

@@ -8,18 +8,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.helpers.runs import Recorded, Run
+from tests.helpers.runs import Recorded
 
 pytestmark = pytest.mark.integration
 
 
-def _pair(tmp_path, a: str, b: str) -> tuple[Recorded, Recorded]:
-    ra, rb = Run(tmp_path, a, name=a), Run(tmp_path, b, name=b)
-    return Recorded(ra), Recorded(rb)
+def _pair(shared_runs, a: str, b: str) -> tuple[Recorded, Recorded]:
+    ra, rb = shared_runs((a,), (b,))
+    return ra, rb
 
 
-def test_single_robot_fig5a_limit_removes_the_encoder_error(tmp_path):
-    limited, unlimited = _pair(tmp_path, "paper-single", "paper-single-unlimited")
+def test_single_robot_fig5a_limit_removes_the_encoder_error(shared_runs):
+    limited, unlimited = _pair(shared_runs, "paper-single", "paper-single-unlimited")
     assert not limited.slipping.any()
     assert limited.max("encoder_minus_camera") < 0.01
     assert unlimited.slipping.any()
@@ -29,8 +29,8 @@ def test_single_robot_fig5a_limit_removes_the_encoder_error(tmp_path):
     assert r["encoder_x"] - r["camera_x"] > 0.1
 
 
-def test_platoon_fig5bc_limit_keeps_encoders_honest_and_spacing_tighter(tmp_path):
-    limited, unlimited = _pair(tmp_path, "paper-platoon", "paper-platoon-unlimited")
+def test_platoon_fig5bc_limit_keeps_encoders_honest_and_spacing_tighter(shared_runs):
+    limited, unlimited = _pair(shared_runs, "paper-platoon", "paper-platoon-unlimited")
     assert not limited.slipping.any(), "with the limit no wheel may ever slip"
     for r in limited.robots.values():
         assert r["encoder_minus_camera"] < 0.1
@@ -46,8 +46,8 @@ def test_platoon_fig5bc_limit_keeps_encoders_honest_and_spacing_tighter(tmp_path
     ("low-friction", "low-friction-adaptive", 0.192),
     ("spill", "spill-adaptive", 0.12),
 ])
-def test_adaptive_limit_learns_mu_and_stops_the_slipping(tmp_path, fixed, adaptive, mu_floor):
-    fix, ada = _pair(tmp_path, fixed, adaptive)
+def test_adaptive_limit_learns_mu_and_stops_the_slipping(shared_runs, fixed, adaptive, mu_floor):
+    fix, ada = _pair(shared_runs, fixed, adaptive)
     assert fix.slipping.any(), "the fixed nominal limit must let the wheels slip here"
     for rid in ada.robots:
         # one learning slide at most per robot; the fixed limit slips at least as often
