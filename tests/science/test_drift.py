@@ -38,13 +38,9 @@ def test_drift_follows_the_grip_difference(seed):
 def test_drift_fit_of_the_docs_on_a_subset():
     """docs/make_drift.py on 4 of its runs (no texture): a robot that slides 0.37 s or more
     drifts 1.4 to 1.8 m x its tyres' grip difference (docs/results.md), Δg = 0 none."""
-    import importlib.util
-    from pathlib import Path
+    from tests.helpers.docs_scripts import docs_script
 
-    path = Path(__file__).resolve().parents[2] / "docs" / "make_drift.py"
-    spec = importlib.util.spec_from_file_location("make_drift", path)
-    md = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(md)
+    md = docs_script("make_drift")
     md.SPREADS, md.SEEDS = (0.0, 0.3), (1, 2)
     dg, slide, y = md.robots(texture=False).T
     assert np.abs(y[dg == 0]).max() < 1e-9 and (dg == 0).sum() == 6

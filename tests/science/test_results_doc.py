@@ -7,26 +7,22 @@ writing anything.
 """
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
 from platoon_sim.analysis import results_doc as rd
+from tests.helpers.docs_scripts import docs_script
+from tests.helpers.processes import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "docs" / "make_results.py"
 DOC = ROOT / "docs" / "results.md"
 
 
 @pytest.fixture(scope="module")
 def make_results():
-    spec = importlib.util.spec_from_file_location("make_results", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return docs_script("make_results")
 
 
 @pytest.fixture(scope="module")

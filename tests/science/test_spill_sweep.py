@@ -4,20 +4,14 @@ no follower slides on floor of it that a robot ahead had crossed, and the leader
 once per patch; without the marked path (estimator.map_carry = 0) the tail does."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-PATH = Path(__file__).resolve().parents[2] / "docs" / "make_spill_sweep.py"
+from tests.helpers.docs_scripts import docs_script
 
 
 @pytest.fixture(scope="module")
 def sweep():
-    spec = importlib.util.spec_from_file_location("make_spill_sweep", PATH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return docs_script("make_spill_sweep")
 
 
 @pytest.mark.parametrize(("x_min", "x_max", "seed"), [
