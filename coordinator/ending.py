@@ -32,7 +32,7 @@ class SummaryGate:
         if msg.complete and msg.step != self.steps:
             return f"a complete summary at step {msg.step} of a run of {self.steps}"
         if self.clock > msg.step:
-            return f"a summary at step {msg.step} while the world's clock is at step {self.clock}"
+            return self._off_clock(msg)
         key = repr(msg)
         if key not in self.pending:
             if len(self.pending) >= MAX_PENDING:
@@ -43,25 +43,22 @@ class SummaryGate:
     def on_clock(self, step: int) -> None:
         self.clock = step
 
+    def _off_clock(self, msg) -> str:
+        return f"a summary at step {msg.step} while the world's clock is at step {self.clock}"
+
     def decide(self, now: float) -> tuple[object, list[str]]:
         """(the first summary that settled and fits the clock, or None; why each one dropped
         now was rejected). The others wait."""
         taken, whys = None, []
         for key, (msg, at) in list(self.pending.items()):
-            why = None
-            if self.clock > msg.step:
-                why = f"a summary at step {msg.step} while the world's clock is at step {self.clock}"
-            elif now - at < SETTLE_S:
-                continue
-            elif self.clock < msg.step - CLOCK_EVERY:
-                why = f"a summary at step {msg.step} while the world's clock is at step {self.clock}"
-            elif taken is None:
+            # past it, or settled with the clock still more than a clock period short of it
+            if self.clock > msg.step or (now - at >= SETTLE_S and self.clock < msg.step - CLOCK_EVERY):
+                whys.append(self._off_clock(msg))
+            elif now - at >= SETTLE_S and taken is None:
                 taken = msg
             else:
-                continue
+                continue  # still settling (or a second fit: the first one is the end)
             del self.pending[key]
-            if why:
-                whys.append(why)
         return taken, whys
 
 
