@@ -70,19 +70,11 @@ class PiecewiseLinear:
 
     def antiderivative(self, t: float) -> float:
         """Integral of y from t[0] to t (negative before t[0])."""
-        ts, ys = self.t, self.y
-        if t <= ts[0]:
-            return ys[0] * (t - ts[0])
-        if t >= ts[-1]:
-            return self._cum[-1] + ys[-1] * (t - ts[-1])
-        i = bisect.bisect_right(ts, t) - 1
-        h = t - ts[i]
-        slope = (ys[i + 1] - ys[i]) / (ts[i + 1] - ts[i])
-        return self._cum[i] + ys[i] * h + 0.5 * slope * h * h
+        return self.antiderivatives((t,))[0]
 
-    def antiderivatives(self, times: list[float]) -> list[float]:
-        """`antiderivative` at each of the increasing `times`, to the bit, with one search
-        for the first and a walk for the rest (the reference's substeps, 5 a step)."""
+    def antiderivatives(self, times) -> list[float]:
+        """`antiderivative` at each of the increasing `times`, with one search for the first
+        and a walk for the rest (the reference's substeps, 5 a step)."""
         ts, ys, cum = self.t, self.y, self._cum
         last = len(ts) - 1
         out = []
