@@ -37,7 +37,7 @@ from platoon_sim.recorder.replay.player import Player
 from platoon_sim.recorder.replay.timeline import Timeline
 from platoon_sim.recorder.read.reader import iter_messages, summary
 from platoon_sim.recorder.channels import is_internal
-from platoon_sim.recorder.replay.source import ReadAhead, Source, merged
+from platoon_sim.recorder.replay.source import ReadAhead, Source, chunked, merged
 from platoon_sim.recorder.channels import channel_matcher
 
 
@@ -210,7 +210,7 @@ def _channels(args, files, summaries, match, requested, ctl_ns) -> tuple[list[st
             if key not in keys:
                 keys.append(key)
             topics[c.topic] = keys.index(key)
-        sources.append(Source(path, topics, indexed=not s.truncated))
+        sources.append(Source(path, topics, indexed=not s.truncated and chunked(path)))
     if not keys:
         known = ", ".join(dict.fromkeys(c.topic for s in summaries for c in s.channels)) or "none"
         want = " ".join(args.topics) if args.topics else "(all)"

@@ -39,7 +39,7 @@ class Item(NamedTuple):  # a tuple: made once per message on the read-ahead thre
 class Source:
     path: Path
     topics: dict[str, int]  # topic -> publisher index
-    indexed: bool  # a complete file (summary and chunk indexes): seek through the index
+    indexed: bool  # a complete file whose every message is in an indexed chunk (`chunked`): seek through the index
 
 
 _CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, record length, start, end, uncompressed size, CRC
@@ -72,8 +72,9 @@ def _indexed_messages(src: Source, from_ns: int | None, end_ns: int | None) -> I
             yield from _chunk_messages(records, topic_of, lo, hi)
 
 
-def _chunked(path: Path) -> bool:
-    """Every message of the file is in a chunk its summary indexes (else: read it as a stream)."""
+def chunked(path: Path) -> bool:
+    """Every message of a complete file is in a chunk its summary indexes (else: read it as a
+    stream). Asked once per file, when its `Source` is made, not on every seek or loop."""
     with open(path, "rb") as f:
         summary = SeekingReader(f).get_summary()
     if summary is None or summary.statistics is None:
@@ -99,7 +100,7 @@ def _file_messages(src: Source, from_ns: int | None, end_ns: int | None) -> Iter
     """(topic, log_ns, data) of one file in file order, within [from_ns, end_ns]: a complete
     file through its chunk indexes (a seek or a late --start costs no time); a file cut short
     has none and is read from the start by `reader.iter_messages`."""
-    if src.indexed and _chunked(src.path):
+    if src.indexed:
         yield from _indexed_messages(src, from_ns, end_ns)
         return
     for topic, log, _pub, data in iter_messages(src.path, list(src.topics)):
