@@ -220,11 +220,14 @@ class TorqueLimiter:
         larger, the measured one's with the torques' own yaw acceleration, at the odometry's
         omega and one horizon ahead of it."""
         d = self._d
-        commanded = abs(motion.v * motion.omega + d * motion.domega)
         v, w = motion.v_meas, motion.omega_meas
         dw = self.rolling.yaw_acceleration(tau_r, tau_l, v, w)
         measured = max(abs(v * w + d * dw), abs(v * (w + dw * self.horizon) + d * dw))
-        return self._half_m * max(commanded, measured)
+        return max(self.commanded_share(motion), self._half_m * measured)
+
+    def commanded_share(self, motion: Motion) -> float:
+        """Lateral force per wheel [N] of the commanded turn (v omega + d domega)."""
+        return self._half_m * abs(motion.v * motion.omega + self._d * motion.domega)
 
     def worst_force(self, motion: Motion, tau_r: float, tau_l: float) -> float:
         """max_i |F_i| of these torques' rolling forces at the odometry's omega and ahead of it."""
@@ -269,7 +272,7 @@ class TorqueLimiter:
         first = self._applied(tau_r, tau_l, start, motion)
         if first == (tau_r, tau_l):
             return start, first  # nothing clipped: the demanded torques are the applied ones
-        top = left(0.5 * self.params.m_t * abs(motion.v * motion.omega + self.params.d * motion.domega))
+        top = left(self.commanded_share(motion))
         lo, hi = (start, top) if fits(start) else (0.0, start)
         for _ in range(BISECTIONS):
             mid = 0.5 * (lo + hi)
