@@ -19,6 +19,7 @@ from platoon_sim.recorder.replay.source import END, LOOP_END, ReadAhead
 IDLE_FOR_GC = 0.003  # s to the next due message for the player to collect garbage then
 GC_YOUNG = 1000  # allocations (net) after which an idle player collects the young generations
 GC_FORCED = 50_000  # ... and after which it collects anyway (--rate max is never idle)
+RATE_MIN, RATE_MAX = 0.01, 100.0  # the rates the keyboard, the bus and Foxglove's speed may set
 GC_OLDER_EVERY = 10  # young collections between two of the middle generation (x10: a full one)
 
 
@@ -95,9 +96,9 @@ class Player:
                 self.on_seek(target)
         elif kind == "rate":
             if self.tl.rate > 0:
-                self.tl.set_rate(min(max(self.tl.rate * cmd[1], 0.01), 100.0), now)
+                self.tl.set_rate(min(max(self.tl.rate * cmd[1], RATE_MIN), RATE_MAX), now)
         elif kind == "speed":  # an absolute rate (Foxglove's speed menu)
-            self.tl.set_rate(min(max(cmd[1], 0.01), 100.0), now)
+            self.tl.set_rate(min(max(cmd[1], RATE_MIN), RATE_MAX), now)
         elif kind == "quit":
             self.quit = True
         self.status("paused" if self.tl.paused else "playing")
