@@ -36,7 +36,21 @@ def _watch(parent: int) -> None:
         time.sleep(POLL_S)
     os.kill(os.getpid(), signal.SIGTERM)  # (again, harmlessly, after PDEATHSIG's own)
     time.sleep(DEADLINE_S)
+    _say_where_it_hung()
     os._exit(1)
+
+
+def _say_where_it_hung() -> None:
+    """Into the process's log: that its shutdown was cut short, and every thread's stack."""
+    import faulthandler
+    import sys
+
+    try:
+        print(f"error: still shutting down {DEADLINE_S:.0f} s after the coordinator (pid {os.environ.get(ENV_PARENT)}) "
+              "died: ending the process; where each thread was:", file=sys.stderr, flush=True)
+        faulthandler.dump_traceback(all_threads=True)
+    except Exception:
+        pass
 
 
 def die_with_parent() -> None:

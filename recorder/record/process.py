@@ -133,19 +133,16 @@ class RecorderProcess:
                 self.writer.flush_interval = float(interval)
 
     def finish(self) -> dict:
-        """Stop receiving, write what is missing and the summary, close the file and the session."""
-        if self._live_sub is not None:
-            try:
-                self._live_sub.undeclare()
-            except Exception:
-                pass
-            self._live_sub = None
-        if self._sub is not None:  # write everything queued, stop the NS/** subscription
-            try:
-                self._sub.undeclare()  # (Node.close undeclares it again, harmlessly)
-            except Exception:
-                pass
-            self._sub = None
+        """Write what is still queued, what is missing and the summary, close the file; only
+        then leave the bus.
+
+        The file is complete before the first zenoh undeclare: an undeclare or a session close
+        that hangs while the bus is being torn down (the coordinator just died, say) can then
+        cost the process its orderly exit, never the recording (protocol/runtime/orphans.py
+        ends a process that hangs).
+        """
+        if self._sub is not None:  # hand everything queued to the recorder, stop taking more
+            self._sub.flush()
         rec = self.recorder
         report = {}
         try:
@@ -160,8 +157,18 @@ class RecorderProcess:
             try:
                 self.writer.close()
             finally:
-                self.node.close()
+                self._leave_bus()
         return report
+
+    def _leave_bus(self) -> None:
+        for name in ("_live_sub", "_sub"):  # (Node.close undeclares them again, harmlessly)
+            sub, _ = getattr(self, name), setattr(self, name, None)
+            if sub is not None:
+                try:
+                    sub.undeclare()
+                except Exception:
+                    pass
+        self.node.close()
 
 
 def write_error_text(path: Path, exc: BaseException) -> str:

@@ -44,4 +44,4 @@ def test_sigkill_of_the_coordinator_leaves_no_child(tmp_path, moment):
     assert gone, f"still alive after the coordinator died ({moment}): {alive(children)}"
     if run.mcap.exists():
         s = summary(run.mcap)
-        assert not s.truncated, f"{moment}: the recorder left an unfinished file"
+        assert not s.truncated, f"{moment}: the recorder left an unfinished file\n{run.recorder_log()}"
