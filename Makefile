@@ -33,7 +33,7 @@ $(JS)/node_modules/.package-lock.json: $(JS)/package-lock.json $(STAMP)
 	$(BIN)/npm ci --no-audit --no-fund --prefix $(JS)
 
 test: $(STAMP) $(JS)/node_modules/.package-lock.json
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/world_step.py

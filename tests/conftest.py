@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from tests.helpers import alone
 from tests.helpers.processes import free_port
 from tests.helpers.runs import SharedRuns
 
@@ -25,4 +26,17 @@ def endpoint(port) -> str:
 @pytest.fixture(scope="session")
 def shared_runs(tmp_path_factory) -> SharedRuns:
     """`shared_runs(("paper-platoon",), ("spill-adaptive",))`: finished runs, one per session."""
-    return SharedRuns(tmp_path_factory.mktemp("shared-runs"))
+    workers = alone.shared_dir(tmp_path_factory.getbasetemp())  # (under xdist: one store for all)
+    if workers is None:
+        return SharedRuns(tmp_path_factory.mktemp("shared-runs"))
+    store = workers / "shared-runs"
+    store.mkdir(exist_ok=True)
+    return SharedRuns(store)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Around a test's whole setup, call and teardown (module fixtures' runs included)."""
+    where = alone.shared_dir(item.config._tmp_path_factory.getbasetemp())
+    with alone.taking_turns(where, item.get_closest_marker(alone.MARK) is not None):
+        return (yield)

@@ -19,7 +19,7 @@ from tests.helpers.processes import ROOT, free_port, wait_liveliness
 from tests.helpers.netns import VethHost, can_make_namespaces
 from tests.helpers.runs import events, read_mcap
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.alone]  # sub-second timeouts decide who has failed
 
 
 @pytest.mark.parametrize("mode, sets", [

@@ -114,6 +114,7 @@ def test_a_host_that_dies_fails_exactly_its_robots_and_the_run_names_them(tmp_pa
     assert len(topics[f"{run.namespace}/robot/1/state"]) == len(topics[f"{run.namespace}/robot/2/state"]) == 400
 
 
+@pytest.mark.alone  # real time: the others keep pace
 def test_a_stalled_agent_does_not_hold_back_its_host_neighbours_in_real_time(tmp_path):
     """All three robots in one host; robot 2 stalls 1 s: it misses its deadlines, robots 1
     and 3 (stepped by the same process) keep theirs (with the stall in zenoh's one callback

@@ -199,6 +199,7 @@ def test_ctrl_c_leaves_no_process_and_a_complete_recording(tmp_path):
         assert summary is not None and summary.statistics.message_count > 100
 
 
+@pytest.mark.alone  # pace, measured on the wall clock
 def test_realtime_mode_keeps_pace_with_the_wall_clock(platoon_run):
     result = platoon_run("paper-platoon", set={"sim.duration": 1.5}, args=("--mode", "realtime"))
     assert result.exit_code == 0, result.diagnostics

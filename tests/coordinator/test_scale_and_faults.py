@@ -66,6 +66,7 @@ def test_realtime_run_that_cannot_keep_up_reports_misses_and_what_is_missing(tmp
     assert "deadline misses" in text
 
 
+@pytest.mark.alone  # pace, measured on the wall clock
 def test_realtime_starts_its_clock_once_every_robot_answered_step_zero(tmp_path):
     """A robot slow to give its first answer (here stalled 0.5 s in step 0) delays the
     start instead of missing the first 50 deadlines: the first exchange sets up links.

@@ -1,9 +1,13 @@
 """Helpers for the multi-process tests: start `platoon run` on a fresh port, read MCAP back."""
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import hashlib
 import json
 import os
 import subprocess
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -93,14 +97,35 @@ def events(topics: dict, ns: str) -> list[dict]:
     return [json.loads(p) for _, p in merged]
 
 
+@dataclass(frozen=True)
+class Finished:
+    """A run that ended well: its recording, its namespace and what `--json` printed."""
+    mcap: Path
+    namespace: str
+    result: dict
+
+    def save(self, path: Path) -> None:
+        path.write_text(json.dumps({"mcap": str(self.mcap), "namespace": self.namespace, "result": self.result}))
+
+    @classmethod
+    def load(cls, path: Path) -> "Finished":
+        d = json.loads(path.read_text())
+        return cls(Path(d["mcap"]), d["namespace"], d["result"])
+
+
+def finished(run: Run, timeout: float = 240) -> Finished:
+    code, result, err = run.wait(timeout=timeout)
+    assert code == 0, err
+    return Finished(run.mcap, run.namespace, result)
+
+
 class Recorded:
     """Per-step arrays of a finished run, read back from its MCAP file."""
 
-    def __init__(self, run: Run):
-        code, result, err = run.wait(timeout=240)
-        assert code == 0, err
+    def __init__(self, run: "Run | Finished"):
+        run = finished(run) if isinstance(run, Run) else run
         self.run = run
-        self.result = result
+        result = self.result = run.result
         # `--json` writes null for a missing number (the leader's spacing): NaN here, as numbers
         self.robots = {r["id"]: {k: np.nan if v is None else v for k, v in r.items()} for r in result["robots"]}
         topics = read_mcap(run.mcap)
@@ -137,16 +162,27 @@ class Recorded:
 class SharedRuns:
     """Finished runs of the bundled scenarios, one per (scenario, sets), shared by every test
     of the session that reads the same run (read-only: `Recorded` arrays and the MCAP file):
-    the paper's platoon and the adaptive spill are read by three test files."""
+    the paper's platoon and the adaptive spill are read by three test files. Under xdist the
+    workers share them too: a run is made by the first worker that needs it, under a file
+    lock the others wait on, and read back from `store` by the rest."""
 
-    def __init__(self, tmp: Path):
-        self.tmp = tmp
+    def __init__(self, store: Path):
+        self.store = store
         self.done: dict[tuple[str, ...], Recorded] = {}
 
     def __call__(self, *specs: tuple[str, ...]) -> list[Recorded]:
-        """`Recorded` of each (scenario, *sets); those not run yet start together."""
-        started = {spec: Run(self.tmp, spec[0], *spec[1:], name=f"shared{len(self.done) + i}")
-                   for i, spec in enumerate(dict.fromkeys(s for s in specs if s not in self.done))}
-        for spec, run in started.items():
-            self.done[spec] = Recorded(run)
+        """`Recorded` of each (scenario, *sets); those no worker has run yet start together."""
+        wanted = list(dict.fromkeys(s for s in specs if s not in self.done))
+        names = {spec: hashlib.sha1(json.dumps(spec).encode()).hexdigest()[:12] for spec in wanted}
+        with contextlib.ExitStack() as held:
+            for spec in sorted(wanted, key=names.get):  # (one order for every worker: no deadlock)
+                lock = held.enter_context(open(self.store / f"{names[spec]}.lock", "a"))
+                fcntl.flock(lock, fcntl.LOCK_EX)
+            saved = {spec: self.store / f"{names[spec]}.json" for spec in wanted}
+            started = {spec: Run(self.store, spec[0], *spec[1:], name=names[spec])
+                       for spec in wanted if not saved[spec].exists()}
+            for spec, run in started.items():
+                finished(run).save(saved[spec])
+            for spec in wanted:
+                self.done[spec] = Recorded(Finished.load(saved[spec]))
         return [self.done[spec] for spec in specs]

@@ -18,7 +18,8 @@ from platoon_sim.recorder.formats.live_view import LiveView
 from tests.helpers.processes import free_port
 from tests.helpers.runs import Run
 
-pytestmark = [pytest.mark.integration,  # the viewer reads on its own thread, outside a `with`
+pytestmark = [pytest.mark.integration, pytest.mark.alone,  # a live client must keep up;
+              # the viewer reads on its own thread, outside a `with`
               pytest.mark.filterwarnings("ignore:connect\\(\\) must be used:DeprecationWarning")]
 OP_MESSAGE = 0x01
 

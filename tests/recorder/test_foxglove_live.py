@@ -15,7 +15,7 @@ from tests.helpers.processes import free_port, platoon_cmd, run_platoon
 from tests.helpers.runs import ROOT, Run
 from tests.helpers.processes import child_env
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.alone]  # a live client must keep up
 
 SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk 0.30 speaks (the app offers it)
 OP_MESSAGE, OP_TIME = 0x01, 0x02

@@ -18,7 +18,7 @@ import pytest
 from tests.helpers.processes import free_port
 from tests.helpers.runs import ROOT, Run
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.alone]  # a live client must keep up
 JS = ROOT / "tests" / "recorder" / "js"
 
 

@@ -19,7 +19,7 @@ from tests.helpers.processes import child_env, endpoint, free_port, platoon_cmd
 from tests.helpers.processes import wait_for as harness_wait_for
 from tests.helpers.runs import ROOT
 
-pytestmark = [pytest.mark.integration,
+pytestmark = [pytest.mark.integration, pytest.mark.alone,  # a live client must keep up
               pytest.mark.filterwarnings("ignore:connect\\(\\) must be used:DeprecationWarning")]
 V1 = ROOT / "tests" / "data" / "v1-paper-platoon-1s.mcap"  # 0 .. 1 s of simulation time
 OP_MESSAGE, OP_TIME, OP_PLAYBACK_STATE = 0x01, 0x02, 0x05
