@@ -26,6 +26,7 @@ from pathlib import Path
 from platoon_sim.protocol.errors import UserError
 from platoon_sim.protocol.runtime.argtypes import bounded, refuse_existing
 from platoon_sim.protocol.runtime.bus import Node, StopFlag
+from platoon_sim.protocol.runtime.orphans import before_forced_exit
 from platoon_sim.protocol.runtime.options import BusOptions, add_bus_args, use_one_zenoh_thread, zenoh_log_to_stdout
 from platoon_sim.protocol.wire.keys import CONTRACT_VERSION
 from platoon_sim.protocol.wire.limits import RunLimits
@@ -242,6 +243,7 @@ def run(args: argparse.Namespace) -> int:
     proc = _open(args, out, log)
     if isinstance(proc, int):
         return proc
+    before_forced_exit(proc.writer.close)  # a shutdown that hangs still leaves a complete file
     try:
         _record(proc, args, out, stop, log)
     finally:
