@@ -1,7 +1,9 @@
 """What the tests share, in one place.
 
 - `processes`: free ports, `platoon` and `python -m` as real child processes, zenoh sessions.
-- `runs`: a whole `platoon run` as a test drives it (`Run`, `Recorded`), MCAP read back.
+- `runs`: a whole `platoon run` as a test drives it (`Run`, `Recorded`), MCAP read back,
+  and the session's shared runs (`SharedRuns`, one for all xdist workers).
+- `alone`: `@pytest.mark.alone`, a test about pace that runs with no other test beside it.
 - `recordings`: small recordings with known contents, and a bus listener.
 - `schemas`: a tiny JSON Schema checker.
 - `netns`: a host of the test's own in a network namespace, with a link to cut.
