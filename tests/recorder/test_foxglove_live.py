@@ -67,6 +67,8 @@ def _watch_once(port, want, deadline, done, advertised, got, times) -> None:
                 if msg.get("op") == "advertise":
                     subs = []
                     for ch in msg["channels"]:
+                        if ch["topic"] in advertised and advertised[ch["topic"]]["id"] != ch["id"]:
+                            got.setdefault("(advertised again)", []).append((ch["topic"], ch["id"]))
                         advertised[ch["topic"]] = ch
                         if ch["topic"] in want:
                             sid = len(by_sub) + 1
@@ -91,7 +93,8 @@ def _check(advertised, got, times, ns: str, duration: float) -> None:
     assert advertised["/foxglove/tf"]["encoding"] == "json"
     assert advertised[f"{ns}/robot/1/state"]["schemaName"] == "platoon.State"
     counts = {topic: len(v) for topic, v in got.items()}
-    assert all(counts.get(topic) for topic in ("/foxglove/tf", "/foxglove/robot_1/encoder_pose")), counts
+    assert all(counts.get(topic) for topic in ("/foxglove/tf", "/foxglove/robot_1/encoder_pose")), \
+        (counts, {t: advertised[t]["id"] for t in ("/foxglove/tf", "/foxglove/robot_1/encoder_pose")})
     tf = got["/foxglove/tf"]
     children = {t["child_frame_id"] for _, m in tf for t in m["transforms"]}
     assert {"robot_1/truth", "robot_1/encoder"} <= children
