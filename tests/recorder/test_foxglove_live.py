@@ -3,6 +3,7 @@ Foxglove WebSocket protocol, watched by a plain WebSocket client speaking that p
 from __future__ import annotations
 
 import json
+import re
 import struct
 import subprocess
 import time
@@ -19,6 +20,10 @@ pytestmark = [pytest.mark.integration, pytest.mark.alone]  # a live client must 
 
 SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk 0.30 speaks (the app offers it)
 OP_MESSAGE, OP_TIME = 0x01, 0x02
+# foxglove-sdk 0.30 sends a new channel's advertise before it registers the channel for the
+# client: a subscription answered at once can be refused so (seen on a loaded machine), and a
+# client that wants the channel subscribes again (docs/recording.md, Foxglove)
+REFUSED = re.compile(r"Unknown channel ID: (\d+)")
 
 
 def _connect(port: int, timeout: float = 60):
@@ -55,7 +60,8 @@ def watch(port: int, want: set[str], seconds: float = 60):
 
 
 def _watch_once(port, want, deadline, done, advertised, got, times) -> None:
-    by_sub: dict[int, str] = {}
+    by_sub: dict[int, str] = {}  # subscription id -> topic
+    by_channel: dict[int, int] = {}  # channel id -> subscription id
     with _connect(port) as ws:
         while time.monotonic() < deadline and not done():
             try:
@@ -64,6 +70,16 @@ def _watch_once(port, want, deadline, done, advertised, got, times) -> None:
                 continue
             if isinstance(frame, str):
                 msg = json.loads(frame)
+                refused = REFUSED.fullmatch(msg.get("message", "")) if msg.get("op") == "status" else None
+                if refused and int(refused[1]) in by_channel:  # the SDK's race: subscribe again (20 times at most)
+                    cid = int(refused[1])
+                    tries = got.setdefault("(subscriptions refused)", [])
+                    tries.append(advertised_topic(advertised, cid))
+                    if tries.count(tries[-1]) > 20:
+                        continue
+                    time.sleep(0.05)
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": by_channel[cid], "channelId": cid}]}))
+                    continue
                 if msg.get("op") == "advertise":
                     subs = []
                     for ch in msg["channels"]:
@@ -73,6 +89,7 @@ def _watch_once(port, want, deadline, done, advertised, got, times) -> None:
                         if ch["topic"] in want:
                             sid = len(by_sub) + 1
                             by_sub[sid] = ch["topic"]
+                            by_channel[ch["id"]] = sid
                             subs.append({"id": sid, "channelId": ch["id"]})
                     if subs:
                         ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
@@ -82,6 +99,10 @@ def _watch_once(port, want, deadline, done, advertised, got, times) -> None:
                 got.setdefault(by_sub[sid], []).append((ts, json.loads(frame[13:])))
             elif frame[0] == OP_TIME:
                 times.append(struct.unpack_from("<Q", frame, 1)[0])
+
+
+def advertised_topic(advertised: dict, cid: int) -> str:
+    return next((t for t, ch in advertised.items() if ch["id"] == cid), str(cid))
 
 
 def _check(advertised, got, times, ns: str, duration: float) -> None:
