@@ -3,7 +3,6 @@ Foxglove WebSocket protocol, watched by a plain WebSocket client speaking that p
 from __future__ import annotations
 
 import json
-import re
 import struct
 import subprocess
 import time
@@ -12,6 +11,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from tests.helpers.foxglove_ws import RESUBSCRIBE_DELAY_S, RESUBSCRIBE_MAX, refused_channel
 from tests.helpers.processes import free_port, platoon_cmd, run_platoon
 from tests.helpers.runs import ROOT, Run
 from tests.helpers.processes import child_env
@@ -20,10 +20,6 @@ pytestmark = [pytest.mark.integration, pytest.mark.alone]  # a live client must 
 
 SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk 0.30 speaks (the app offers it)
 OP_MESSAGE, OP_TIME = 0x01, 0x02
-# foxglove-sdk 0.30 sends a new channel's advertise before it registers the channel for the
-# client: a subscription answered at once can be refused so (seen on a loaded machine), and a
-# client that wants the channel subscribes again (docs/recording.md, Foxglove)
-REFUSED = re.compile(r"Unknown channel ID: (\d+)")
 
 
 def _connect(port: int, timeout: float = 60):
@@ -70,14 +66,13 @@ def _watch_once(port, want, deadline, done, advertised, got, times) -> None:
                 continue
             if isinstance(frame, str):
                 msg = json.loads(frame)
-                refused = REFUSED.fullmatch(msg.get("message", "")) if msg.get("op") == "status" else None
-                if refused and int(refused[1]) in by_channel:  # the SDK's race: subscribe again (20 times at most)
-                    cid = int(refused[1])
+                cid = refused_channel(msg)
+                if cid in by_channel:  # the SDK's race (tests/helpers/foxglove_ws.py): subscribe again
                     tries = got.setdefault("(subscriptions refused)", [])
                     tries.append(advertised_topic(advertised, cid))
-                    if tries.count(tries[-1]) > 20:
+                    if tries.count(tries[-1]) > RESUBSCRIBE_MAX:
                         continue
-                    time.sleep(0.05)
+                    time.sleep(RESUBSCRIBE_DELAY_S)
                     ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": by_channel[cid], "channelId": cid}]}))
                     continue
                 if msg.get("op") == "advertise":

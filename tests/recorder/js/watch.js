@@ -32,12 +32,25 @@ function attempt() {
   ws.on("unexpected-response", (_req, res) => { out.errors.push(`HTTP ${res.statusCode}`); finish(); });
   const client = new FoxgloveClient({ ws });
   const topicOf = new Map();
+  const channelTopic = new Map();
   client.on("serverInfo", (info) => { out.capabilities = info.capabilities; });
   client.on("advertise", (channels) => {
     for (const ch of channels) {
       out.advertised[ch.topic] = { schemaName: ch.schemaName, encoding: ch.encoding };
+      channelTopic.set(ch.id, ch.topic);
       if (want.has(ch.topic)) topicOf.set(client.subscribe(ch.id), ch.topic);
     }
+  });
+  // foxglove-sdk's race (tests/helpers/foxglove_ws.py): a just-advertised channel can be
+  // refused to an immediate subscription; subscribe again
+  const refusals = new Map();
+  client.on("status", ({ message }) => {
+    const m = /^Unknown channel ID: (\d+)$/.exec(message ?? "");
+    const id = m ? Number(m[1]) : null;
+    const topic = id === null ? undefined : channelTopic.get(id);
+    if (topic === undefined || !want.has(topic) || (refusals.get(id) ?? 0) >= 20) return;
+    refusals.set(id, (refusals.get(id) ?? 0) + 1);
+    setTimeout(() => topicOf.set(client.subscribe(id), topic), 50);
   });
   client.on("message", ({ subscriptionId, timestamp, data }) => {
     const topic = topicOf.get(subscriptionId);
