@@ -71,8 +71,7 @@ class RecorderProcess:
             self.writer.close()  # (and the live view)
             raise
         self.recorder = Recorder(self.writer, self.node.keys, foxglove=foxglove, topics=topics, exclude=exclude)
-        self._live_sub = None
-        self._sub = None
+        self._sub = None  # the NS/** subscription, flushed before the file closes
         self._started_wall = datetime.now(timezone.utc)
         self.scenario_name: str | None = None
         self.write_error: str | None = None  # the first batch that could not be written: why
@@ -100,7 +99,7 @@ class RecorderProcess:
             except Exception as exc:  # never let a callback die silently mid-run
                 self.log(f"recorder: liveliness record failed: {exc}", file=sys.stderr)
 
-        self._live_sub = self.node.watch(keys.alive_all, on_live)
+        self.node.watch(keys.alive_all, on_live)
         self.writer.add_metadata("recording", {
             "namespace": keys.ns, "started_at": self._started_wall.isoformat(timespec="seconds"),
             "host": socket.gethostname(), "recorder": "platoon-sim recorder",
@@ -158,18 +157,8 @@ class RecorderProcess:
             try:
                 self.writer.close()
             finally:
-                self._leave_bus()
+                self.node.close()  # undeclares every subscription and token, then the session
         return report
-
-    def _leave_bus(self) -> None:
-        for name in ("_live_sub", "_sub"):  # (Node.close undeclares them again, harmlessly)
-            sub, _ = getattr(self, name), setattr(self, name, None)
-            if sub is not None:
-                try:
-                    sub.undeclare()
-                except Exception:
-                    pass
-        self.node.close()
 
 
 def write_error_text(path: Path, exc: BaseException) -> str:

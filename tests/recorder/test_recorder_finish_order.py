@@ -16,7 +16,7 @@ pytestmark = pytest.mark.integration
 
 
 class StuckUndeclare:
-    """A zenoh subscriber whose undeclare hangs until `release` is set."""
+    """A declared zenoh entity whose undeclare hangs until `release` is set."""
 
     def __init__(self, sub, release: threading.Event):
         self.sub, self.release = sub, release
@@ -32,7 +32,8 @@ def test_the_file_is_complete_even_if_leaving_the_bus_hangs(tmp_path):
                            out, flush_interval=0.05, log=lambda *a, **k: None)
     proc.start()
     release = threading.Event()
-    proc._live_sub = StuckUndeclare(proc._live_sub, release)
+    node = proc.node  # every subscription and token the recorder declared, each stuck
+    node._declared = [StuckUndeclare(entity, release) for entity in node._declared]
     finishing = threading.Thread(target=proc.finish, daemon=True)
     finishing.start()
     try:
