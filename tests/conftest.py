@@ -27,9 +27,7 @@ def endpoint(port) -> str:
 def shared_runs(tmp_path_factory) -> SharedRuns:
     """`shared_runs(("paper-platoon",), ("spill-adaptive",))`: finished runs, one per session."""
     workers = alone.shared_dir(tmp_path_factory.getbasetemp())  # (under xdist: one store for all)
-    if workers is None:
-        return SharedRuns(tmp_path_factory.mktemp("shared-runs"))
-    store = workers / "shared-runs"
+    store = workers / "shared-runs" if workers else tmp_path_factory.mktemp("shared-runs")
     store.mkdir(exist_ok=True)
     return SharedRuns(store)
 

@@ -15,7 +15,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from platoon_sim.recorder.formats.live_view import LiveView
-from tests.helpers.foxglove_ws import RESUBSCRIBE_DELAY_S, RESUBSCRIBE_MAX, refused_channel
+from tests.helpers.foxglove_ws import Refusals
 from tests.helpers.processes import free_port
 from tests.helpers.runs import Run
 
@@ -47,6 +47,7 @@ class Viewer:
 
     def _read(self) -> None:
         topics: dict[int, str] = {}
+        refusals = Refusals()
         try:
             while True:
                 frame = self.ws.recv()
@@ -58,9 +59,8 @@ class Viewer:
                         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
                     elif msg.get("op") == "status":
                         self.status.append(msg["message"])
-                        cid = refused_channel(msg)  # the SDK's race (tests/helpers/foxglove_ws.py)
-                        if cid in topics and self.status.count(msg["message"]) <= RESUBSCRIBE_MAX:
-                            time.sleep(RESUBSCRIBE_DELAY_S)
+                        cid = refusals.retry(msg, topics)  # the SDK's race (tests/helpers/foxglove_ws.py)
+                        if cid is not None:
                             self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": cid, "channelId": cid}]}))
                 elif frame[0] == OP_MESSAGE:
                     sid, ts = struct.unpack_from("<IQ", frame, 1)

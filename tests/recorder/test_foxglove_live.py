@@ -11,7 +11,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tests.helpers.foxglove_ws import RESUBSCRIBE_DELAY_S, RESUBSCRIBE_MAX, refused_channel
+from tests.helpers.foxglove_ws import Refusals
 from tests.helpers.processes import free_port, platoon_cmd, run_platoon
 from tests.helpers.runs import ROOT, Run
 from tests.helpers.processes import child_env
@@ -58,6 +58,7 @@ def watch(port: int, want: set[str], seconds: float = 60):
 def _watch_once(port, want, deadline, done, advertised, got, times) -> None:
     by_sub: dict[int, str] = {}  # subscription id -> topic
     by_channel: dict[int, int] = {}  # channel id -> subscription id
+    refusals = Refusals()
     with _connect(port) as ws:
         while time.monotonic() < deadline and not done():
             try:
@@ -66,20 +67,13 @@ def _watch_once(port, want, deadline, done, advertised, got, times) -> None:
                 continue
             if isinstance(frame, str):
                 msg = json.loads(frame)
-                cid = refused_channel(msg)
-                if cid in by_channel:  # the SDK's race (tests/helpers/foxglove_ws.py): subscribe again
-                    tries = got.setdefault("(subscriptions refused)", [])
-                    tries.append(advertised_topic(advertised, cid))
-                    if tries.count(tries[-1]) > RESUBSCRIBE_MAX:
-                        continue
-                    time.sleep(RESUBSCRIBE_DELAY_S)
+                cid = refusals.retry(msg, by_channel)  # the SDK's race (tests/helpers/foxglove_ws.py)
+                if cid is not None:
                     ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": by_channel[cid], "channelId": cid}]}))
                     continue
                 if msg.get("op") == "advertise":
                     subs = []
                     for ch in msg["channels"]:
-                        if ch["topic"] in advertised and advertised[ch["topic"]]["id"] != ch["id"]:
-                            got.setdefault("(advertised again)", []).append((ch["topic"], ch["id"]))
                         advertised[ch["topic"]] = ch
                         if ch["topic"] in want:
                             sid = len(by_sub) + 1
@@ -94,10 +88,6 @@ def _watch_once(port, want, deadline, done, advertised, got, times) -> None:
                 got.setdefault(by_sub[sid], []).append((ts, json.loads(frame[13:])))
             elif frame[0] == OP_TIME:
                 times.append(struct.unpack_from("<Q", frame, 1)[0])
-
-
-def advertised_topic(advertised: dict, cid: int) -> str:
-    return next((t for t, ch in advertised.items() if ch["id"] == cid), str(cid))
 
 
 def _check(advertised, got, times, ns: str, duration: float) -> None:
